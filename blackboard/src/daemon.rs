@@ -1,0 +1,440 @@
+//! The blackboard daemon: the single authority over entries.
+//!
+//! It owns the writer of the table (an iceoryx2 blackboard of [`EntrySlot`]s), serves write requests, applies
+//! the paper's priority rule, stamps time, validity, writer and sequence, fires the key's trigger on accepted
+//! writes and tells the writer its verdict. It never touches payload bytes: those stay in the writer's
+//! publisher memory and readers take the samples themselves.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::NodeView;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::writer::EntryHandleMut;
+use iceoryx2::prelude::*;
+use shared::protocol::{Op, Outcome, Request, Verdict};
+use shared::value::{SmallValue, ValueKind};
+use shared::{clock, keys, Domain, EntrySlot, KeyName, MAX_ENTRIES};
+
+use crate::error::{ipc, Error, Result};
+use crate::ipc::{self as services, SlotIndex, TRIGGER_EVENT};
+use crate::snapshot::Snapshot;
+
+/// Node name of the daemon; clients and the inspector find it by this name.
+pub const DAEMON_NODE_NAME: &str = "blackboardd";
+
+/// How often the daemon does its housekeeping (dead-process cleanup, snapshot), when idle.
+const HOUSEKEEPING: Duration = Duration::from_millis(200);
+
+/// What the daemon found when it started, for its log.
+#[derive(Debug, Clone, Copy)]
+pub struct StartReport {
+    /// Dead processes whose resources were removed.
+    pub dead_cleaned: usize,
+    /// Entries found in a table that outlived the previous daemon (held by live clients).
+    pub recovered_from_table: usize,
+    /// Entries restored from the snapshot file when no table survived.
+    pub recovered_from_snapshot: usize,
+}
+
+/// The daemon's mutable state: the authoritative copy of the table and the ports it writes through.
+struct State {
+    cfg: Config,
+    slots: Vec<EntrySlot>,
+    index: HashMap<String, usize>,
+    handles: Vec<EntryHandleMut<ipc::Service, SlotIndex, EntrySlot>>,
+    triggers: HashMap<usize, Notifier<ipc::Service>>,
+    node: Node<ipc::Service>,
+    snapshot: Snapshot,
+    dirty: bool,
+}
+
+/// A running daemon, ready to serve.
+pub struct Daemon {
+    domain: Domain,
+    state: State,
+    server: iceoryx2::port::server::Server<ipc::Service, Request, (), Verdict, ()>,
+    wake: iceoryx2::port::listener::Listener<ipc::Service>,
+    replies: Notifier<ipc::Service>,
+    report: StartReport,
+    // Dropped last: ports above refer to these services.
+    _writer: iceoryx2::port::writer::Writer<ipc::Service, SlotIndex>,
+    _table: iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
+    _services: (
+        services::RequestService,
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    ),
+    // Declared last: removes the domain's remaining files once every port above is gone.
+    _leftovers: services::DomainLeftovers,
+}
+
+impl Daemon {
+    /// Starts the daemon of `domain`: removes what dead processes left, refuses to run beside a live daemon,
+    /// reattaches to a table that outlived a crashed daemon (or restores the snapshot), and opens its ports.
+    pub fn start(domain: &Domain) -> Result<Self> {
+        let cfg = services::config(domain)?;
+        std::fs::create_dir_all(domain.root()).map_err(ipc(format!(
+            "create the domain directory {}",
+            domain.root().display()
+        )))?;
+        let dead_cleaned = services::remove_dead_nodes(&cfg);
+        if let Some(pid) = live_daemon_pid(&cfg) {
+            return Err(Error::AlreadyRunning {
+                domain: domain.name().to_owned(),
+                pid,
+            });
+        }
+        let node_name = NodeName::new(DAEMON_NODE_NAME).map_err(ipc("name the daemon node"))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(ipc("create the daemon node"))?;
+
+        // Request side first, the table last: clients wait for the table, so once they see it everything they
+        // need exists.
+        let requests = services::requests(&node)?;
+        let server = requests
+            .server_builder()
+            .create()
+            .map_err(ipc("create the request server (is another daemon starting?)"))?;
+        let wake_service = services::daemon_wake(&node)?;
+        let wake = wake_service
+            .listener_builder()
+            .create()
+            .map_err(ipc("create the daemon's wake-up listener"))?;
+        let replies_service = services::replies(&node)?;
+        let replies = replies_service
+            .notifier_builder()
+            .create()
+            .map_err(ipc("create the reply notifier"))?;
+
+        let snapshot = Snapshot::new(domain.root().join("table.snapshot"));
+        let (table, slots, recovered_from_table, recovered_from_snapshot) = match services::open_table(&node) {
+            Ok(table) => {
+                let slots = read_table(&table)?;
+                let n = slots.iter().filter(|s| !s.key.is_empty()).count();
+                (table, slots, n, 0)
+            }
+            Err(_) => {
+                let table = services::create_table(&node)?;
+                let slots = snapshot.load();
+                let n = slots.iter().filter(|s| !s.key.is_empty()).count();
+                (table, slots, 0, n)
+            }
+        };
+        let writer = table
+            .writer_builder()
+            .create()
+            .map_err(ipc("create the table writer (a previous daemon's writer is still registered)"))?;
+        let mut handles = Vec::with_capacity(MAX_ENTRIES);
+        for i in 0..MAX_ENTRIES {
+            let h = writer
+                .entry::<EntrySlot>(&(i as SlotIndex))
+                .map_err(ipc(format!("open table slot {i}")))?;
+            handles.push(h);
+        }
+        let mut index = HashMap::new();
+        for (i, s) in slots.iter().enumerate() {
+            if !s.key.is_empty() {
+                index.insert(s.key.as_str().to_owned(), i);
+            }
+        }
+        // A restored snapshot must reach shared memory before anyone reads it.
+        if recovered_from_snapshot > 0 {
+            for (h, s) in handles.iter().zip(&slots) {
+                h.update_with_copy(*s);
+            }
+        }
+        let report = StartReport {
+            dead_cleaned,
+            recovered_from_table,
+            recovered_from_snapshot,
+        };
+        Ok(Self {
+            domain: domain.clone(),
+            state: State {
+                cfg,
+                slots,
+                index,
+                handles,
+                triggers: HashMap::new(),
+                node,
+                snapshot,
+                dirty: false,
+            },
+            server,
+            wake,
+            replies,
+            report,
+            _writer: writer,
+            _table: table,
+            _services: (requests, wake_service, replies_service),
+            _leftovers: services::DomainLeftovers::new(domain),
+        })
+    }
+
+    /// What the start found.
+    pub fn report(&self) -> StartReport {
+        self.report
+    }
+
+    /// The domain served.
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+
+    /// Serves requests until SIGINT or SIGTERM, then saves the snapshot and returns.
+    pub fn run(self) -> Result<()> {
+        let Daemon {
+            mut state,
+            server,
+            wake,
+            replies,
+            ..
+        } = self;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(ipc("create the daemon's wait set"))?;
+        let wake_guard = waitset
+            .attach_notification(&wake)
+            .map_err(ipc("attach the wake-up listener"))?;
+        let tick_guard = waitset
+            .attach_interval(HOUSEKEEPING)
+            .map_err(ipc("attach the housekeeping interval"))?;
+        let mut failure: Option<Error> = None;
+        let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
+            if id.has_event_from(&wake_guard) {
+                // Drain so the wait set does not wake again for notifications already served.
+                let _ = wake.try_wait(|_| {});
+            }
+            if let Err(e) = serve(&mut state, &server, &replies) {
+                failure = Some(e);
+                return CallbackProgression::Stop;
+            }
+            if id.has_event_from(&tick_guard) {
+                state.housekeeping();
+            }
+            CallbackProgression::Continue
+        };
+        let result = waitset.wait_and_process(on_event);
+        drop(tick_guard);
+        drop(wake_guard);
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        result.map_err(ipc("wait for requests"))?;
+        state.save_snapshot();
+        // The node goes with `state`; the rest of `self`, the leftover sweep last, drops after this body.
+        drop(state);
+        Ok(())
+    }
+}
+
+/// Serves every request waiting in the server's queue.
+fn serve(
+    state: &mut State,
+    server: &iceoryx2::port::server::Server<ipc::Service, Request, (), Verdict, ()>,
+    replies: &Notifier<ipc::Service>,
+) -> Result<()> {
+    while let Some(active) = server.receive().map_err(ipc("receive a request"))? {
+        let req = *active.payload();
+        let (verdict, fire) = state.decide(&req, clock::now_ns());
+        if let Some(slot) = fire {
+            state.fire(slot);
+        }
+        if let Err(e) = active.send_copy(verdict) {
+            // The writer died between asking and hearing back: nothing to tell anyone.
+            tracing::debug!("verdict for {:?} not delivered: {e:?}", req.key);
+        }
+        let wanted = req.reply_listener;
+        replies.for_each_listener(|monofier, details| {
+            if details.listener_id.value() == wanted {
+                let _ = monofier.notify();
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+    }
+    Ok(())
+}
+
+impl State {
+    /// Applies one request to the table. Returns the verdict and, for an accepted write, the slot to trigger.
+    fn decide(&mut self, req: &Request, now: u64) -> (Verdict, Option<usize>) {
+        let refuse = |o: Outcome, held: u8| (Verdict::error(o, held), None);
+        let key = match KeyName::new(req.key.as_str()) {
+            Ok(k) => k,
+            Err(_) => return refuse(Outcome::BadRequest, 0),
+        };
+        let op = match req.op {
+            1 => Op::Write,
+            2 => Op::Invalidate,
+            _ => return refuse(Outcome::BadRequest, 0),
+        };
+        let kind = match op {
+            Op::Invalidate => ValueKind::Nothing,
+            Op::Write => ValueKind::from_u8(req.kind),
+        };
+        if op == Op::Write && kind == ValueKind::Nothing {
+            return refuse(Outcome::BadRequest, 0);
+        }
+        if let Err(e) = keys::check(key.as_str(), kind, req.len as usize, req.elem_bytes as usize) {
+            let held = keys::spec(key.as_str()).map_or(0, |s| s.kind as u8);
+            return match e {
+                keys::KeyCheckError::WrongType { .. } => refuse(Outcome::WrongType, held),
+                keys::KeyCheckError::TooLarge { .. } => refuse(Outcome::TooLarge, held),
+            };
+        }
+        let slot = match self.slot_of(&key, op) {
+            Some(s) => s,
+            None if op == Op::Invalidate => {
+                // Nothing to invalidate: the entry is already invalid everywhere.
+                return (Verdict::error(Outcome::Accepted, 0), None);
+            }
+            None => return refuse(Outcome::TableFull, 0),
+        };
+        let entry = &mut self.slots[slot];
+        let h = &mut entry.header;
+        if !h.accepts(req.priority, now) {
+            h.refused += 1;
+            let v = Verdict::on_entry(Outcome::Refused, slot as u32, h);
+            self.handles[slot].update_with_copy(*entry);
+            return (v, None);
+        }
+        if h.seq > 0 && now > h.written_ns {
+            let inst = 1e9 / (now - h.written_ns) as f64;
+            h.rate_hz = if h.rate_hz == 0.0 {
+                inst
+            } else {
+                0.8 * h.rate_hz + 0.2 * inst
+            };
+        }
+        h.seq += 1;
+        h.written_ns = now;
+        h.expires_ns = if req.validity_ns == 0 {
+            0
+        } else {
+            now.saturating_add(req.validity_ns)
+        };
+        h.priority = req.priority;
+        h.writer_id = req.client_id;
+        h.writer_pid = req.pid;
+        h.writer_name = req.client_name;
+        h.kind = kind as u8;
+        if kind.is_payload() {
+            h.payload_origin = req.client_id;
+            h.payload_seq = req.payload_seq;
+            h.payload_len = req.len;
+            entry.value = SmallValue::empty();
+        } else {
+            h.payload_origin = 0;
+            h.payload_seq = 0;
+            h.payload_len = 0;
+            entry.value = req.value;
+        }
+        let v = Verdict::on_entry(Outcome::Accepted, slot as u32, h);
+        self.handles[slot].update_with_copy(*entry);
+        self.dirty = true;
+        (v, Some(slot))
+    }
+
+    /// The slot of `key`, taking a free one for a new key (not for an invalidation).
+    fn slot_of(&mut self, key: &KeyName, op: Op) -> Option<usize> {
+        if let Some(&i) = self.index.get(key.as_str()) {
+            return Some(i);
+        }
+        if op == Op::Invalidate {
+            return None;
+        }
+        let free = self.slots.iter().position(|s| s.key.is_empty())?;
+        self.slots[free] = EntrySlot::empty();
+        self.slots[free].key = *key;
+        self.index.insert(key.as_str().to_owned(), free);
+        Some(free)
+    }
+
+    /// Wakes everyone waiting on the slot's key.
+    fn fire(&mut self, slot: usize) {
+        if !self.triggers.contains_key(&slot) {
+            let key = self.slots[slot].key;
+            let notifier = services::trigger(&self.node, key.as_str()).and_then(|s| {
+                s.notifier_builder()
+                    .create()
+                    .map_err(ipc(format!("create the trigger notifier of {key}")))
+            });
+            match notifier {
+                Ok(n) => {
+                    self.triggers.insert(slot, n);
+                }
+                Err(e) => {
+                    tracing::error!("{e}");
+                    return;
+                }
+            }
+        }
+        if let Some(n) = self.triggers.get(&slot) {
+            if let Err(e) = n.notify_with_custom_event_id(EventId::new(TRIGGER_EVENT)) {
+                tracing::warn!("trigger of {} failed: {e:?}", self.slots[slot].key);
+            }
+        }
+    }
+
+    fn housekeeping(&mut self) {
+        let cleaned = services::remove_dead_nodes(&self.cfg);
+        if cleaned > 0 {
+            tracing::info!("removed the resources of {cleaned} dead process(es)");
+        }
+        self.save_snapshot();
+    }
+
+    fn save_snapshot(&mut self) {
+        if !self.dirty {
+            return;
+        }
+        match self.snapshot.save(&self.slots) {
+            Ok(()) => self.dirty = false,
+            Err(e) => tracing::warn!("snapshot not saved: {e}"),
+        }
+    }
+}
+
+/// Reads every slot of an existing table.
+fn read_table(
+    table: &iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
+) -> Result<Vec<EntrySlot>> {
+    let reader = table
+        .reader_builder()
+        .create()
+        .map_err(ipc("read the surviving table"))?;
+    let mut slots = Vec::with_capacity(MAX_ENTRIES);
+    for i in 0..MAX_ENTRIES {
+        let h = reader
+            .entry::<EntrySlot>(&(i as SlotIndex))
+            .map_err(ipc(format!("read table slot {i}")))?;
+        slots.push(*h.get());
+    }
+    Ok(slots)
+}
+
+/// Process id of a live daemon of this domain, if one runs.
+fn live_daemon_pid(cfg: &Config) -> Option<u32> {
+    let mut pid = None;
+    let _ = Node::<ipc::Service>::list(cfg, |state| {
+        if let NodeState::Alive(view) = &state {
+            if let Some(details) = view.details() {
+                if details.name().as_str() == DAEMON_NODE_NAME {
+                    pid = Some(details.process_id().value() as u32);
+                    return CallbackProgression::Stop;
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    pid
+}

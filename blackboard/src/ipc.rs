@@ -1,0 +1,204 @@
+//! The iceoryx2 side of a domain: its configuration and the services every process opens, defined in one place
+//! so the daemon and the clients always agree on names and quality of service.
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{blackboard, event, publish_subscribe, request_response};
+use shared::payload::PayloadType;
+use shared::protocol::{Request, Verdict};
+use shared::{Domain, EntrySlot};
+
+use crate::error::{ipc, Result};
+
+/// Event id of an accepted write on a key's trigger service.
+pub(crate) const TRIGGER_EVENT: usize = 1;
+
+/// Most processes (nodes) of a domain that can share one service.
+const MAX_NODES: usize = 128;
+
+/// Key type of the daemon's table: the slot index.
+pub(crate) type SlotIndex = u32;
+
+/// The request–response service between clients and the daemon.
+pub(crate) type RequestService = request_response::PortFactory<ipc::Service, Request, (), Verdict, ()>;
+
+/// A key's payload channel.
+pub(crate) type PayloadService<P> = publish_subscribe::PortFactory<
+    ipc::Service,
+    [<P as PayloadType>::Elem],
+    <P as PayloadType>::Header,
+>;
+
+/// iceoryx2 configuration of `domain`: its own prefix and root, and room for every agent of a system.
+pub fn config(domain: &Domain) -> Result<Config> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(domain.prefix().as_bytes()).map_err(ipc("set the domain prefix"))?;
+    let root = format!("{}/", domain.root().display());
+    cfg.global
+        .set_root_path(&Path::new(root.as_bytes()).map_err(ipc("set the domain root path"))?);
+    let d = &mut cfg.defaults;
+    d.publish_subscribe.max_nodes = MAX_NODES;
+    d.publish_subscribe.max_publishers = 16;
+    d.publish_subscribe.max_subscribers = 16;
+    d.event.max_nodes = MAX_NODES;
+    d.event.max_listeners = 96;
+    d.event.max_notifiers = 96;
+    d.request_response.max_nodes = MAX_NODES;
+    d.request_response.max_clients = 96;
+    d.request_response.max_servers = 2;
+    d.blackboard.max_nodes = MAX_NODES;
+    d.blackboard.max_readers = 96;
+    Ok(cfg)
+}
+
+fn name(s: &str) -> Result<ServiceName> {
+    ServiceName::new(s).map_err(ipc(format!("make a service name of {s:?}")))
+}
+
+/// Opens the daemon's table (clients, and a restarted daemon).
+pub(crate) fn open_table(
+    node: &Node<ipc::Service>,
+) -> std::result::Result<blackboard::PortFactory<ipc::Service, SlotIndex>, String> {
+    let n = name("whatisthis/table").map_err(|e| e.to_string())?;
+    node.service_builder(&n)
+        .blackboard_opener::<SlotIndex>()
+        .max_readers(96)
+        .max_nodes(MAX_NODES)
+        .open()
+        .map_err(|e| format!("{e:?}"))
+}
+
+/// Creates the daemon's table with every slot empty (daemon only).
+pub(crate) fn create_table(node: &Node<ipc::Service>) -> Result<blackboard::PortFactory<ipc::Service, SlotIndex>> {
+    let mut builder = node
+        .service_builder(&name("whatisthis/table")?)
+        .blackboard_creator::<SlotIndex>()
+        .max_readers(96)
+        .max_nodes(MAX_NODES);
+    for i in 0..shared::MAX_ENTRIES as SlotIndex {
+        builder = builder.add::<EntrySlot>(i, EntrySlot::empty());
+    }
+    builder.create().map_err(ipc("create the blackboard table"))
+}
+
+/// The request–response service.
+pub(crate) fn requests(node: &Node<ipc::Service>) -> Result<RequestService> {
+    node.service_builder(&name("whatisthis/requests")?)
+        .request_response::<Request, Verdict>()
+        .max_active_requests_per_client(4)
+        .max_response_buffer_size(4)
+        .open_or_create()
+        .map_err(ipc("open the request service"))
+}
+
+/// Event service clients notify to wake the daemon.
+pub(crate) fn daemon_wake(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
+    event_service(node, "whatisthis/daemon")
+}
+
+/// Event service the daemon notifies, per listener, when a verdict is ready.
+pub(crate) fn replies(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
+    event_service(node, "whatisthis/replies")
+}
+
+/// A key's trigger: notified once per accepted write.
+pub(crate) fn trigger(node: &Node<ipc::Service>, key: &str) -> Result<event::PortFactory<ipc::Service>> {
+    event_service(node, &format!("whatisthis/trigger/{key}"))
+}
+
+fn event_service(node: &Node<ipc::Service>, service: &str) -> Result<event::PortFactory<ipc::Service>> {
+    node.service_builder(&name(service)?)
+        .event()
+        .open_or_create()
+        .map_err(ipc(format!("open the event service {service}")))
+}
+
+/// A key's payload channel. Each reader keeps the current sample plus a few newer ones that are not yet
+/// accepted, so it borrows up to 4; queues overflow safely so a slow reader never blocks a writer.
+pub(crate) fn payload<P: PayloadType>(node: &Node<ipc::Service>, key: &str) -> Result<PayloadService<P>> {
+    let service = format!("whatisthis/data/{key}");
+    node.service_builder(&name(&service)?)
+        .publish_subscribe::<[P::Elem]>()
+        .user_header::<P::Header>()
+        .max_publishers(16)
+        .max_subscribers(16)
+        .history_size(1)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(4)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(ipc(format!("open the payload channel {service}")))
+}
+
+/// Removes what dead processes of this domain left behind. Returns how many dead nodes were cleaned.
+pub fn remove_dead_nodes(cfg: &Config) -> usize {
+    let mut dead = Vec::new();
+    let listed = Node::<ipc::Service>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::warn!("could not list the nodes of this domain: {e:?}");
+    }
+    let mut cleaned = 0;
+    for view in dead {
+        match view.try_remove_stale_resources() {
+            Ok(_) => cleaned += 1,
+            Err(e) => tracing::warn!("could not remove the resources of a dead process: {e:?}"),
+        }
+    }
+    cleaned
+}
+
+/// Removes a domain's last shared-memory file (iceoryx2's node counter, which it never deletes) and its
+/// directories once no process of the domain is left, so a clean shutdown leaves nothing in `/dev/shm`.
+pub(crate) struct DomainLeftovers {
+    domain: Domain,
+}
+
+impl DomainLeftovers {
+    pub(crate) fn new(domain: &Domain) -> Self {
+        Self {
+            domain: domain.clone(),
+        }
+    }
+}
+
+impl Drop for DomainLeftovers {
+    fn drop(&mut self) {
+        remove_leftovers_if_unused(&self.domain);
+    }
+}
+
+/// If no node of `domain` is alive, removes what iceoryx2 leaves behind: the shared-memory files with the
+/// domain's prefix and the domain's root directory. Returns whether it removed anything.
+pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
+    let Ok(cfg) = config(domain) else { return false };
+    remove_dead_nodes(&cfg);
+    let mut alive = 0usize;
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        if !matches!(state, NodeState::Dead(_)) {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    });
+    if alive > 0 {
+        return false;
+    }
+    let prefix = domain.prefix();
+    let mut removed = false;
+    if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+        for entry in dir.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                removed |= std::fs::remove_file(entry.path()).is_ok();
+            }
+        }
+    }
+    // Only iceoryx2's own folders; the daemon's snapshot stays so a later daemon can restore it.
+    for sub in ["nodes", "services"] {
+        let _ = std::fs::remove_dir(domain.root().join(sub));
+    }
+    removed
+}

@@ -1,0 +1,225 @@
+//! Payload writers and readers: frames, features and audio without copies.
+//!
+//! A writer loans a sample from its own publisher memory, fills it in place, publishes it, then asks the daemon
+//! to make it the key's current value. A reader receives samples into its queue and hands out the one the
+//! table names as current — the sample itself, borrowed from shared memory, never a copy. Samples that are
+//! published but not (yet) accepted are kept a little in case the verdict comes, then dropped.
+
+use std::collections::VecDeque;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use shared::payload::{PayloadTag, PayloadType};
+use shared::protocol::Op;
+use shared::{clock, keys, EntryHeader, KeyName};
+
+use crate::error::{ipc, Error, Result};
+use crate::ipc as services;
+use crate::space::{Space, WriteOptions, WriteOutcome};
+use crate::trigger::Trigger;
+
+/// Samples a reader keeps besides the current one.
+const KEEP_NEWER: usize = 2;
+
+/// Writes payloads of kind `P` to one key.
+pub struct PayloadWriter<'s, P: PayloadType> {
+    space: &'s Space,
+    key: String,
+    key_name: KeyName,
+    publisher: Publisher<ipc::Service, [P::Elem], P::Header>,
+    seq: u64,
+    _service: services::PayloadService<P>,
+}
+
+impl<'s, P: PayloadType> PayloadWriter<'s, P> {
+    pub(crate) fn new(space: &'s Space, key: &str) -> Result<Self> {
+        let service = services::payload::<P>(space.node(), key)?;
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(1)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(ipc(format!("create the payload publisher of {key}")))?;
+        Ok(Self {
+            space,
+            key: key.to_owned(),
+            key_name: KeyName::new(key)?,
+            publisher,
+            seq: 0,
+            _service: service,
+        })
+    }
+
+    /// Publishes a payload of `len` elements, filled in place by `fill`, and asks the daemon to make it current.
+    ///
+    /// `fill` gets the header (tag already set) and the sample's elements in shared memory. Its contents on entry
+    /// are whatever the memory held (a previous sample, or zeros): `fill` must write every element it means.
+    pub fn write_with(
+        &mut self,
+        len: usize,
+        options: WriteOptions,
+        fill: impl FnOnce(&mut P::Header, &mut [P::Elem]),
+    ) -> Result<WriteOutcome> {
+        let elem_bytes = std::mem::size_of::<P::Elem>();
+        if len == 0 {
+            return Err(Error::PayloadSize {
+                key: self.key.clone(),
+                len,
+                why: "empty payloads are not sent; invalidate the entry instead",
+            });
+        }
+        keys::check(&self.key, P::KIND, len, elem_bytes)?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(ipc(format!("loan {len} elements for {}", self.key)))?;
+        self.seq += 1;
+        let tag = PayloadTag {
+            origin: self.space.client_id(),
+            seq: self.seq,
+            written_ns: clock::now_ns(),
+        };
+        let mut header = P::Header::default();
+        *P::tag_mut(&mut header) = tag;
+        let elems = sample.payload_mut();
+        // SAFETY: the elements are plain numbers (u8, i16, f32: `Pod`, every bit pattern valid) in shared memory
+        // that the kernel zero-filled when it was mapped, so viewing it as initialised is sound; `fill` then
+        // overwrites what it needs. This is what lets a camera write a frame straight into shared memory.
+        let elems: &mut [P::Elem] =
+            unsafe { std::slice::from_raw_parts_mut(elems.as_mut_ptr().cast::<P::Elem>(), elems.len()) };
+        fill(&mut header, elems);
+        *P::tag_mut(&mut header) = tag;
+        // SAFETY: as above, every element is a valid value.
+        let mut sample = unsafe { sample.assume_init() };
+        *sample.user_header_mut() = header;
+        sample.send().map_err(ipc(format!("publish a sample of {}", self.key)))?;
+        let mut req = self.space.request(Op::Write, P::KIND as u8, self.key_name, options);
+        req.payload_seq = tag.seq;
+        req.len = len as u64;
+        req.elem_bytes = elem_bytes as u32;
+        self.space.submit(&self.key, P::KIND, &req)
+    }
+
+    /// Publishes a copy of `data` (for sources that already hold the values elsewhere).
+    pub fn write_slice(
+        &mut self,
+        header: P::Header,
+        data: &[P::Elem],
+        options: WriteOptions,
+    ) -> Result<WriteOutcome> {
+        self.write_with(data.len(), options, |h, elems| {
+            *h = header;
+            elems.copy_from_slice(data);
+        })
+    }
+
+    /// The key written.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
+
+/// The current payload of a key, borrowed from shared memory.
+pub struct PayloadView<'r, P: PayloadType> {
+    sample: &'r Sample<ipc::Service, [P::Elem], P::Header>,
+    entry: EntryHeader,
+}
+
+impl<P: PayloadType> PayloadView<'_, P> {
+    /// The payload's own header (frame size, feature dimension, …).
+    pub fn header(&self) -> &P::Header {
+        self.sample.user_header()
+    }
+
+    /// The elements, in shared memory.
+    pub fn data(&self) -> &[P::Elem] {
+        self.sample.payload()
+    }
+
+    /// The table entry that made it current (time, validity, priority, writer).
+    pub fn entry(&self) -> &EntryHeader {
+        &self.entry
+    }
+}
+
+/// Reads the current payload of one key.
+pub struct PayloadReader<'s, P: PayloadType> {
+    space: &'s Space,
+    key: String,
+    subscriber: Subscriber<ipc::Service, [P::Elem], P::Header>,
+    current: Option<Sample<ipc::Service, [P::Elem], P::Header>>,
+    newer: VecDeque<Sample<ipc::Service, [P::Elem], P::Header>>,
+    _service: services::PayloadService<P>,
+}
+
+impl<'s, P: PayloadType> PayloadReader<'s, P> {
+    pub(crate) fn new(space: &'s Space, key: &str) -> Result<Self> {
+        let service = services::payload::<P>(space.node(), key)?;
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .map_err(ipc(format!("create the payload subscriber of {key}")))?;
+        Ok(Self {
+            space,
+            key: key.to_owned(),
+            subscriber,
+            current: None,
+            newer: VecDeque::new(),
+            _service: service,
+        })
+    }
+
+    /// A trigger on this key's accepted writes.
+    pub fn trigger(&self) -> Result<Trigger> {
+        self.space.trigger(&self.key)
+    }
+
+    /// The key read.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// The current payload if the entry is valid — the newest accepted sample, older ones dropped.
+    pub fn latest(&mut self) -> Result<Option<PayloadView<'_, P>>> {
+        let Some(slot) = self.space.entry(&self.key) else {
+            return Ok(None);
+        };
+        let entry = slot.header;
+        if !entry.is_valid(clock::now_ns()) || entry.kind() != P::KIND {
+            return Ok(None);
+        }
+        let want = (entry.payload_origin, entry.payload_seq);
+        let tag_of = |s: &Sample<ipc::Service, [P::Elem], P::Header>| {
+            let t = P::tag(s.user_header());
+            (t.origin, t.seq)
+        };
+        if self.current.as_ref().map(tag_of) != Some(want) {
+            self.drain()?;
+            if let Some(pos) = self.newer.iter().position(|s| tag_of(s) == want) {
+                // Samples before the accepted one can no longer become current.
+                self.newer.drain(..pos);
+                self.current = self.newer.pop_front();
+            }
+        }
+        match &self.current {
+            Some(s) if tag_of(s) == want => Ok(Some(PayloadView { sample: s, entry })),
+            _ => Ok(None),
+        }
+    }
+
+    fn drain(&mut self) -> Result<()> {
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(ipc(format!("receive a sample of {}", self.key)))?
+        {
+            if self.newer.len() > KEEP_NEWER {
+                self.newer.pop_front();
+            }
+            self.newer.push_back(sample);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,128 @@
+//! The daemon's snapshot of small-value entries, for the one case shared memory cannot cover: the daemon died
+//! and no client held the table, so iceoryx2 removed it. Times are monotonic, so a snapshot from an earlier boot
+//! (another clock) is ignored. Payload entries are not kept: their samples live in the writers' memory and a
+//! restored reference to a dead writer's sample could never be read.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use shared::value::{SmallValue, Value, ValueKind};
+use shared::{EntrySlot, KeyName, Label, MAX_ENTRIES};
+
+#[derive(Serialize, Deserialize)]
+struct Saved {
+    boot_id: String,
+    entries: Vec<SavedEntry>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SavedEntry {
+    slot: usize,
+    key: String,
+    kind: u8,
+    value: Vec<u8>,
+    seq: u64,
+    written_ns: u64,
+    expires_ns: u64,
+    priority: f64,
+    writer_name: String,
+    writer_pid: u32,
+}
+
+/// Where the snapshot lives and how it is written.
+pub(crate) struct Snapshot {
+    path: PathBuf,
+}
+
+fn boot_id() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .map(|s| s.trim().to_owned())
+        .unwrap_or_default()
+}
+
+impl Snapshot {
+    pub(crate) fn new(path: PathBuf) -> Self {
+        Self { path }
+    }
+
+    /// Writes the small-value entries, replacing the old snapshot atomically.
+    pub(crate) fn save(&self, slots: &[EntrySlot]) -> std::io::Result<()> {
+        let entries = slots
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| !s.key.is_empty() && !s.header.kind().is_payload())
+            .map(|(slot, s)| SavedEntry {
+                slot,
+                key: s.key.as_str().to_owned(),
+                kind: s.header.kind,
+                value: s.value.as_bytes().to_vec(),
+                seq: s.header.seq,
+                written_ns: s.header.written_ns,
+                expires_ns: s.header.expires_ns,
+                priority: s.header.priority,
+                writer_name: s.header.writer_name.as_str().to_owned(),
+                writer_pid: s.header.writer_pid,
+            })
+            .collect();
+        let saved = Saved {
+            boot_id: boot_id(),
+            entries,
+        };
+        let bytes = serde_json::to_vec(&saved).map_err(std::io::Error::other)?;
+        let tmp = self.path.with_extension("tmp");
+        std::fs::write(&tmp, bytes)?;
+        std::fs::rename(&tmp, &self.path)
+    }
+
+    /// The table as last saved in this boot; empty slots if there is none or it cannot be read (logged).
+    pub(crate) fn load(&self) -> Vec<EntrySlot> {
+        let mut slots = vec![EntrySlot::empty(); MAX_ENTRIES];
+        let bytes = match std::fs::read(&self.path) {
+            Ok(b) => b,
+            Err(_) => return slots,
+        };
+        let saved: Saved = match serde_json::from_slice(&bytes) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!("ignoring unreadable snapshot {}: {e}", self.path.display());
+                return slots;
+            }
+        };
+        if saved.boot_id != boot_id() {
+            return slots;
+        }
+        for e in saved.entries {
+            let kind = ValueKind::from_u8(e.kind);
+            let Ok(key) = KeyName::new(&e.key) else { continue };
+            if e.slot >= MAX_ENTRIES || kind.is_payload() {
+                continue;
+            }
+            // Re-encode through Value so a damaged file cannot plant bytes no reader can decode.
+            let value = match kind {
+                ValueKind::Nothing => SmallValue::empty(),
+                _ => {
+                    let Some(v) = decode_raw(kind, &e.value) else { continue };
+                    match v.encode() {
+                        Ok(enc) => enc,
+                        Err(_) => continue,
+                    }
+                }
+            };
+            let s = &mut slots[e.slot];
+            s.key = key;
+            s.value = value;
+            s.header.kind = e.kind;
+            s.header.seq = e.seq;
+            s.header.written_ns = e.written_ns;
+            s.header.expires_ns = e.expires_ns;
+            s.header.priority = e.priority;
+            s.header.writer_name = Label::new(&e.writer_name);
+            s.header.writer_pid = e.writer_pid;
+        }
+        slots
+    }
+}
+
+fn decode_raw(kind: ValueKind, bytes: &[u8]) -> Option<Value> {
+    Value::decode(kind, &SmallValue::from_raw(bytes).ok()?)
+}

@@ -1,0 +1,94 @@
+//! Isolation domains. Every process of one run shares a domain; two runs (or two tests) in different domains
+//! never see each other's shared memory. A domain maps to an iceoryx2 file prefix and root directory.
+
+use std::fmt;
+use std::path::PathBuf;
+
+/// Environment variable naming the domain when `--domain` is not given.
+pub const DOMAIN_ENV: &str = "WHATISTHIS_DOMAIN";
+
+/// The domain used when neither `--domain` nor `WHATISTHIS_DOMAIN` is set.
+pub const DEFAULT_DOMAIN: &str = "default";
+
+/// Longest domain name; keeps iceoryx2 file names well under the file-name limit.
+pub const MAX_DOMAIN_LEN: usize = 32;
+
+/// A validated domain name.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Domain(String);
+
+/// Why a domain name was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum DomainError {
+    /// Empty, too long, or with characters other than ASCII letters, digits, `-` and `_`.
+    #[error("invalid domain name {0:?}: use 1 to {MAX_DOMAIN_LEN} ASCII letters, digits, '-' or '_'")]
+    Invalid(String),
+}
+
+impl Domain {
+    /// Checks `name` and makes a domain of it.
+    pub fn new(name: &str) -> Result<Self, DomainError> {
+        let ok = !name.is_empty()
+            && name.len() <= MAX_DOMAIN_LEN
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        if ok {
+            Ok(Self(name.to_owned()))
+        } else {
+            Err(DomainError::Invalid(name.to_owned()))
+        }
+    }
+
+    /// The domain a binary runs in: the `--domain` argument if given, else `WHATISTHIS_DOMAIN`, else the default.
+    pub fn resolve(cli: Option<&str>) -> Result<Self, DomainError> {
+        match cli {
+            Some(name) => Self::new(name),
+            None => match std::env::var(DOMAIN_ENV) {
+                Ok(name) if !name.is_empty() => Self::new(&name),
+                _ => Self::new(DEFAULT_DOMAIN),
+            },
+        }
+    }
+
+    /// The domain's name.
+    pub fn name(&self) -> &str {
+        &self.0
+    }
+
+    /// File-name prefix of every iceoryx2 resource of this domain (shared memory in `/dev/shm` included).
+    pub fn prefix(&self) -> String {
+        format!("wit_{}_", self.0)
+    }
+
+    /// Root directory of iceoryx2's node and service files for this domain, and of the daemon's snapshot.
+    pub fn root(&self) -> PathBuf {
+        PathBuf::from("/tmp/whatisthis").join(&self.0)
+    }
+}
+
+impl fmt::Display for Domain {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accepts_plain_names_and_refuses_others() {
+        assert!(Domain::new("test-fig3_42").is_ok());
+        for bad in ["", "a b", "a/b", "é", &"x".repeat(MAX_DOMAIN_LEN + 1)] {
+            assert!(Domain::new(bad).is_err(), "{bad:?} should be refused");
+        }
+    }
+
+    #[test]
+    fn prefix_and_root_carry_the_name() {
+        let d = Domain::new("t1").unwrap();
+        assert_eq!(d.prefix(), "wit_t1_");
+        assert!(d.root().ends_with("t1"));
+    }
+}

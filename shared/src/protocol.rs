@@ -1,0 +1,167 @@
+//! Client ↔ daemon protocol: one request per write, one verdict back (iceoryx2 request–response), with an
+//! event on each side so neither spins.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::key::{KeyName, Label};
+use crate::value::SmallValue;
+
+/// What a request asks for.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Op {
+    /// Store a value (small, or a reference to a published payload sample).
+    Write = 1,
+    /// Write "nothing": invalidate the entry, under the same priority rule.
+    Invalidate = 2,
+}
+
+/// A write request. Fixed size, so it moves through shared memory without serialisation.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+pub struct Request {
+    /// [`Op`] as a byte.
+    pub op: u8,
+    /// [`crate::value::ValueKind`] of the value, as a byte.
+    pub kind: u8,
+    _pad: [u8; 2],
+    /// Writer's process id.
+    pub pid: u32,
+    /// The key.
+    pub key: KeyName,
+    /// Writer's priority.
+    pub priority: f64,
+    /// Validity in ns from acceptance; 0 for no expiry.
+    pub validity_ns: u64,
+    /// Writer's client id (random per client).
+    pub client_id: u64,
+    /// Writer's agent name.
+    pub client_name: Label,
+    /// Id of the writer's reply listener, so the daemon wakes only that listener.
+    pub reply_listener: u128,
+    /// For payloads: the sample's sequence number in the writer's stream.
+    pub payload_seq: u64,
+    /// For payloads: elements in the sample; for text: bytes.
+    pub len: u64,
+    /// For payloads: bytes per element (size checks of undeclared keys).
+    pub elem_bytes: u32,
+    _pad2: u32,
+    /// For small values: the value.
+    pub value: SmallValue,
+}
+
+impl Request {
+    /// A request with every field set; `value` is empty for payloads and invalidations.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        op: Op,
+        kind: u8,
+        key: KeyName,
+        priority: f64,
+        validity_ns: u64,
+        client_id: u64,
+        client_name: Label,
+        reply_listener: u128,
+    ) -> Self {
+        Self {
+            op: op as u8,
+            kind,
+            _pad: [0; 2],
+            pid: std::process::id(),
+            key,
+            priority,
+            validity_ns,
+            client_id,
+            client_name,
+            reply_listener,
+            payload_seq: 0,
+            len: 0,
+            elem_bytes: 1,
+            _pad2: 0,
+            value: SmallValue::empty(),
+        }
+    }
+}
+
+/// Outcome codes of a verdict.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// Stored; triggers fired.
+    Accepted = 0,
+    /// Refused by the priority rule: a valid entry of higher priority is held.
+    Refused = 1,
+    /// The key holds another kind of value.
+    WrongType = 2,
+    /// The value exceeds the key's maximum.
+    TooLarge = 3,
+    /// The table has no free slot for a new key.
+    TableFull = 4,
+    /// The request was malformed (bad key bytes, unknown op or kind).
+    BadRequest = 5,
+}
+
+impl Outcome {
+    /// Decodes the stored byte.
+    pub fn from_u8(b: u8) -> Self {
+        match b {
+            0 => Self::Accepted,
+            1 => Self::Refused,
+            2 => Self::WrongType,
+            3 => Self::TooLarge,
+            4 => Self::TableFull,
+            _ => Self::BadRequest,
+        }
+    }
+}
+
+/// The daemon's answer to a request.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, ZeroCopySend)]
+pub struct Verdict {
+    /// [`Outcome`] as a byte.
+    pub outcome: u8,
+    /// For `WrongType`: the kind the key holds.
+    pub held_kind: u8,
+    _pad: [u8; 2],
+    /// Table slot of the key (valid for Accepted and Refused).
+    pub slot: u32,
+    /// The entry's sequence number after the request.
+    pub seq: u64,
+    /// Priority the entry holds after the request.
+    pub priority: f64,
+    /// Time of the entry's last accepted write after the request (monotonic ns).
+    pub written_ns: u64,
+    /// Expiry of the entry after the request (monotonic ns, 0 for never).
+    pub expires_ns: u64,
+}
+
+impl Verdict {
+    /// A verdict that names no entry (errors).
+    pub fn error(outcome: Outcome, held_kind: u8) -> Self {
+        Self {
+            outcome: outcome as u8,
+            held_kind,
+            _pad: [0; 2],
+            slot: u32::MAX,
+            seq: 0,
+            priority: 0.0,
+            written_ns: 0,
+            expires_ns: 0,
+        }
+    }
+
+    /// A verdict on the entry in `slot` as it stands after the request.
+    pub fn on_entry(outcome: Outcome, slot: u32, header: &crate::EntryHeader) -> Self {
+        Self {
+            outcome: outcome as u8,
+            held_kind: header.kind,
+            _pad: [0; 2],
+            slot,
+            seq: header.seq,
+            priority: header.priority,
+            written_ns: header.written_ns,
+            expires_ns: header.expires_ns,
+        }
+    }
+}
