@@ -1,2 +1,292 @@
 //! Harness for the multi-process tests in `tests/`: finds the workspace's built binaries, gives each test its own
 //! iceoryx2 domain, kills every child it started and checks that nothing is left in `/dev/shm`.
+//!
+//! The binaries are the real ones (`cargo build --workspace` puts them beside the test executables); a test never
+//! substitutes an in-process imitation for a process.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::PathBuf;
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use shared::Domain;
+
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+/// The directory holding the workspace's binaries (`target/debug` or `target/release`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap_or_default();
+    // Test executables live in target/<profile>/deps.
+    let mut dir = exe.parent().map(PathBuf::from).unwrap_or_default();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    dir
+}
+
+/// Path of the workspace binary `name`; panics with the command to run when it has not been built.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the workspace first (`cargo build --workspace`, or run `scripts/test`)",
+        p.display()
+    );
+    p
+}
+
+/// A running child process that is killed when dropped.
+pub struct Proc {
+    /// What it is, for messages.
+    pub name: String,
+    child: Child,
+    stdout: Option<BufReader<ChildStdout>>,
+}
+
+impl Proc {
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Whether it is still running.
+    pub fn alive(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGKILL`).
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.child.id() as i32, signal);
+        }
+    }
+
+    /// Kills it with SIGKILL and reaps it.
+    pub fn kill_hard(&mut self) {
+        self.signal(libc::SIGKILL);
+        let _ = self.child.wait();
+    }
+
+    /// Asks it to stop with SIGTERM and waits up to `timeout`; returns its exit code (None if killed after
+    /// the timeout or by a signal).
+    pub fn terminate(&mut self, timeout: Duration) -> Option<i32> {
+        self.signal(libc::SIGTERM);
+        self.wait_for(timeout)
+    }
+
+    /// Waits up to `timeout` for it to exit by itself; SIGKILL after that.
+    pub fn wait_for(&mut self, timeout: Duration) -> Option<i32> {
+        let start = Instant::now();
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(status)) => return status.code(),
+                Ok(None) if start.elapsed() < timeout => {
+                    std::thread::sleep(Duration::from_millis(10))
+                }
+                _ => {
+                    self.kill_hard();
+                    return None;
+                }
+            }
+        }
+    }
+
+    /// The next line of its stdout (needs `spawn_piped`), `None` at end of output.
+    pub fn read_line(&mut self) -> Option<String> {
+        let out = self.stdout.as_mut()?;
+        let mut line = String::new();
+        match out.read_line(&mut line) {
+            Ok(0) | Err(_) => None,
+            Ok(_) => Some(line.trim_end().to_owned()),
+        }
+    }
+
+    /// Waits up to `timeout` for it to exit and returns its code and everything left on its stdout. The output is
+    /// drained while waiting, so a child writing more than a pipe holds cannot block.
+    pub fn finish(&mut self, timeout: Duration) -> (Option<i32>, String) {
+        let drain = self.stdout.take().map(|mut out| {
+            std::thread::spawn(move || {
+                let mut rest = String::new();
+                let _ = out.read_to_string(&mut rest);
+                rest
+            })
+        });
+        let code = self.wait_for(timeout);
+        let rest = drain.and_then(|t| t.join().ok()).unwrap_or_default();
+        (code, rest)
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.alive() {
+            self.kill_hard();
+        }
+    }
+}
+
+/// Output of a finished command.
+#[derive(Debug)]
+pub struct Output {
+    /// Exit code (None if killed by a signal).
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+impl Output {
+    /// Panics unless it exited 0; shows everything it printed.
+    pub fn ok(self) -> Self {
+        assert_eq!(self.code, Some(0), "command failed: {self:?}");
+        self
+    }
+
+    /// Panics if it panicked.
+    pub fn no_panic(self) -> Self {
+        assert!(
+            !self.stderr.contains("panicked"),
+            "command panicked: {self:?}"
+        );
+        self
+    }
+}
+
+/// One test's own iceoryx2 domain. Dropping it kills every process it started and removes the domain's files.
+pub struct TestDomain {
+    domain: Domain,
+}
+
+impl TestDomain {
+    /// A fresh domain named after the test.
+    pub fn new(tag: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let tag: String = tag
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric())
+            .take(12)
+            .collect();
+        let name = format!("t{}-{n}-{tag}", std::process::id());
+        let domain = Domain::new(&name).unwrap_or_else(|e| panic!("test domain {name}: {e}"));
+        let td = Self { domain };
+        td.wipe();
+        td
+    }
+
+    /// The domain.
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+
+    /// Its name.
+    pub fn name(&self) -> &str {
+        self.domain.name()
+    }
+
+    /// A command for workspace binary `bin`, running in this domain.
+    pub fn command(&self, bin_name: &str) -> Command {
+        let mut c = Command::new(bin(bin_name));
+        c.env("WHATISTHIS_DOMAIN", self.name())
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()),
+            )
+            .stdin(Stdio::null());
+        c
+    }
+
+    /// Runs `bin args…` to completion (at most `timeout`).
+    pub fn run(&self, bin_name: &str, args: &[&str]) -> Output {
+        let mut child = self
+            .command(bin_name)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {bin_name}: {e}"));
+        let mut stdout = String::new();
+        let mut stderr = String::new();
+        if let Some(mut o) = child.stdout.take() {
+            let _ = o.read_to_string(&mut stdout);
+        }
+        if let Some(mut e) = child.stderr.take() {
+            let _ = e.read_to_string(&mut stderr);
+        }
+        let code = child.wait().ok().and_then(|s| s.code());
+        Output {
+            code,
+            stdout,
+            stderr,
+        }
+    }
+
+    /// `bb ARGS…` in this domain.
+    pub fn bb(&self, args: &[&str]) -> Output {
+        self.run("bb", args)
+    }
+
+    /// Starts `bin args…` in the background; its stdout is readable with [`Proc::read_line`].
+    pub fn spawn_piped(&self, bin_name: &str, args: &[&str]) -> Proc {
+        let mut child = self
+            .command(bin_name)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {bin_name}: {e}"));
+        let stdout = child.stdout.take().map(BufReader::new);
+        Proc {
+            name: bin_name.to_owned(),
+            child,
+            stdout,
+        }
+    }
+
+    /// Starts the daemon and waits until it serves (a `bb list` succeeds).
+    pub fn start_daemon(&self) -> Proc {
+        let p = self.spawn_piped("blackboardd", &[]);
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(10) {
+            if self.bb(&["--wait", "0.2", "list"]).code == Some(0) {
+                return p;
+            }
+        }
+        panic!("blackboardd of {} did not come up within 10 s", self.name());
+    }
+
+    /// Shared-memory files of this domain in `/dev/shm`.
+    pub fn shm_files(&self) -> Vec<String> {
+        let prefix = self.domain.prefix();
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&prefix))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    fn wipe(&self) {
+        for f in self.shm_files() {
+            let _ = std::fs::remove_file(PathBuf::from("/dev/shm").join(f));
+        }
+        let _ = std::fs::remove_dir_all(self.domain.root());
+    }
+}
+
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        // Children are owned by the test and killed by their own guards; what they left is removed here so a
+        // failing test does not poison /dev/shm for the next one.
+        self.wipe();
+    }
+}
+
+/// Parses a JSON line printed by a probe.
+pub fn json_line(line: &str) -> serde_json::Value {
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("not a JSON line ({e}): {line:?}"))
+}

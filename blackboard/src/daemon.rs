@@ -11,7 +11,6 @@ use std::time::Duration;
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::writer::EntryHandleMut;
 use iceoryx2::prelude::*;
 use shared::protocol::{Op, Outcome, Request, Verdict};
 use shared::value::{SmallValue, ValueKind};
@@ -43,7 +42,10 @@ struct State {
     cfg: Config,
     slots: Vec<EntrySlot>,
     index: HashMap<String, usize>,
-    handles: Vec<EntryHandleMut<ipc::Service, SlotIndex, EntrySlot>>,
+    // Entry handles are taken per update, never held: a handle marks its entry in shared memory as owned, and
+    // a daemon killed while holding one would leave the entry owned by a dead process for good.
+    writer: iceoryx2::port::writer::Writer<ipc::Service, SlotIndex>,
+    stuck: Vec<bool>,
     triggers: HashMap<usize, Notifier<ipc::Service>>,
     node: Node<ipc::Service>,
     snapshot: Snapshot,
@@ -59,7 +61,6 @@ pub struct Daemon {
     replies: Notifier<ipc::Service>,
     report: StartReport,
     // Dropped last: ports above refer to these services.
-    _writer: iceoryx2::port::writer::Writer<ipc::Service, SlotIndex>,
     _table: iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
     _services: (
         services::RequestService,
@@ -97,10 +98,9 @@ impl Daemon {
         // Request side first, the table last: clients wait for the table, so once they see it everything they
         // need exists.
         let requests = services::requests(&node)?;
-        let server = requests
-            .server_builder()
-            .create()
-            .map_err(ipc("create the request server (is another daemon starting?)"))?;
+        let server = requests.server_builder().create().map_err(ipc(
+            "create the request server (is another daemon starting?)",
+        ))?;
         let wake_service = services::daemon_wake(&node)?;
         let wake = wake_service
             .listener_builder()
@@ -113,29 +113,31 @@ impl Daemon {
             .map_err(ipc("create the reply notifier"))?;
 
         let snapshot = Snapshot::new(domain.root().join("table.snapshot"));
-        let (table, slots, recovered_from_table, recovered_from_snapshot) = match services::open_table(&node) {
-            Ok(table) => {
-                let slots = read_table(&table)?;
-                let n = slots.iter().filter(|s| !s.key.is_empty()).count();
-                (table, slots, n, 0)
-            }
-            Err(_) => {
-                let table = services::create_table(&node)?;
-                let slots = snapshot.load();
-                let n = slots.iter().filter(|s| !s.key.is_empty()).count();
-                (table, slots, 0, n)
-            }
-        };
-        let writer = table
-            .writer_builder()
-            .create()
-            .map_err(ipc("create the table writer (a previous daemon's writer is still registered)"))?;
-        let mut handles = Vec::with_capacity(MAX_ENTRIES);
-        for i in 0..MAX_ENTRIES {
-            let h = writer
-                .entry::<EntrySlot>(&(i as SlotIndex))
-                .map_err(ipc(format!("open table slot {i}")))?;
-            handles.push(h);
+        let (table, slots, recovered_from_table, recovered_from_snapshot) =
+            match services::open_table(&node) {
+                Ok(table) => {
+                    let slots = read_table(&table)?;
+                    let n = slots.iter().filter(|s| !s.key.is_empty()).count();
+                    (table, slots, n, 0)
+                }
+                Err(_) => {
+                    let table = services::create_table(&node)?;
+                    let slots = snapshot.load();
+                    let n = slots.iter().filter(|s| !s.key.is_empty()).count();
+                    (table, slots, 0, n)
+                }
+            };
+        let writer = table.writer_builder().create().map_err(ipc(
+            "create the table writer (a previous daemon's writer is still registered)",
+        ))?;
+        let stuck: Vec<bool> = (0..MAX_ENTRIES)
+            .map(|i| writer.entry::<EntrySlot>(&(i as SlotIndex)).is_err())
+            .collect();
+        for (i, _) in stuck.iter().enumerate().filter(|(_, s)| **s) {
+            tracing::error!(
+                "table slot {i} (key {:?}) is still owned by the killed daemon, which died in the middle of updating                  it; that key is frozen until every process of the domain has stopped",
+                slots[i].key.as_str()
+            );
         }
         let mut index = HashMap::new();
         for (i, s) in slots.iter().enumerate() {
@@ -145,8 +147,10 @@ impl Daemon {
         }
         // A restored snapshot must reach shared memory before anyone reads it.
         if recovered_from_snapshot > 0 {
-            for (h, s) in handles.iter().zip(&slots) {
-                h.update_with_copy(*s);
+            for (i, s) in slots.iter().enumerate() {
+                if let Ok(h) = writer.entry::<EntrySlot>(&(i as SlotIndex)) {
+                    h.update_with_copy(*s);
+                }
             }
         }
         let report = StartReport {
@@ -160,7 +164,8 @@ impl Daemon {
                 cfg,
                 slots,
                 index,
-                handles,
+                writer,
+                stuck,
                 triggers: HashMap::new(),
                 node,
                 snapshot,
@@ -170,7 +175,6 @@ impl Daemon {
             wake,
             replies,
             report,
-            _writer: writer,
             _table: table,
             _services: (requests, wake_service, replies_service),
             _leftovers: services::DomainLeftovers::new(domain),
@@ -284,7 +288,12 @@ impl State {
         if op == Op::Write && kind == ValueKind::Nothing {
             return refuse(Outcome::BadRequest, 0);
         }
-        if let Err(e) = keys::check(key.as_str(), kind, req.len as usize, req.elem_bytes as usize) {
+        if let Err(e) = keys::check(
+            key.as_str(),
+            kind,
+            req.len as usize,
+            req.elem_bytes as usize,
+        ) {
             let held = keys::spec(key.as_str()).map_or(0, |s| s.kind as u8);
             return match e {
                 keys::KeyCheckError::WrongType { .. } => refuse(Outcome::WrongType, held),
@@ -292,6 +301,7 @@ impl State {
             };
         }
         let slot = match self.slot_of(&key, op) {
+            Some(s) if self.stuck[s] => return refuse(Outcome::BadRequest, 0),
             Some(s) => s,
             None if op == Op::Invalidate => {
                 // Nothing to invalidate: the entry is already invalid everywhere.
@@ -304,7 +314,8 @@ impl State {
         if !h.accepts(req.priority, now) {
             h.refused += 1;
             let v = Verdict::on_entry(Outcome::Refused, slot as u32, h);
-            self.handles[slot].update_with_copy(*entry);
+            let copy = *entry;
+            self.store(slot, copy);
             return (v, None);
         }
         if h.seq > 0 && now > h.written_ns {
@@ -339,9 +350,18 @@ impl State {
             entry.value = req.value;
         }
         let v = Verdict::on_entry(Outcome::Accepted, slot as u32, h);
-        self.handles[slot].update_with_copy(*entry);
+        let copy = *entry;
+        self.store(slot, copy);
         self.dirty = true;
         (v, Some(slot))
+    }
+
+    /// Publishes one slot to the table.
+    fn store(&self, slot: usize, value: EntrySlot) {
+        match self.writer.entry::<EntrySlot>(&(slot as SlotIndex)) {
+            Ok(h) => h.update_with_copy(value),
+            Err(e) => tracing::error!("table slot {slot} cannot be updated: {e:?}"),
+        }
     }
 
     /// The slot of `key`, taking a free one for a new key (not for an invalidation).
@@ -352,7 +372,8 @@ impl State {
         if op == Op::Invalidate {
             return None;
         }
-        let free = self.slots.iter().position(|s| s.key.is_empty())?;
+        let free =
+            (0..self.slots.len()).find(|&i| self.slots[i].key.is_empty() && !self.stuck[i])?;
         self.slots[free] = EntrySlot::empty();
         self.slots[free].key = *key;
         self.index.insert(key.as_str().to_owned(), free);

@@ -43,7 +43,10 @@ pub enum Error {
         given: &'static str,
     },
     /// The daemon's table has no room for another key.
-    #[error("the blackboard table is full ({} keys); restart the daemon to drop unused keys", shared::MAX_ENTRIES)]
+    #[error(
+        "the blackboard table is full ({} keys); restart the daemon to drop unused keys",
+        shared::MAX_ENTRIES
+    )]
     TableFull,
     /// The daemon refused a malformed request.
     #[error("the daemon refused a malformed request for key {0:?}")]

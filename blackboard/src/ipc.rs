@@ -20,7 +20,8 @@ const MAX_NODES: usize = 128;
 pub(crate) type SlotIndex = u32;
 
 /// The request–response service between clients and the daemon.
-pub(crate) type RequestService = request_response::PortFactory<ipc::Service, Request, (), Verdict, ()>;
+pub(crate) type RequestService =
+    request_response::PortFactory<ipc::Service, Request, (), Verdict, ()>;
 
 /// A key's payload channel.
 pub(crate) type PayloadService<P> = publish_subscribe::PortFactory<
@@ -32,7 +33,8 @@ pub(crate) type PayloadService<P> = publish_subscribe::PortFactory<
 /// iceoryx2 configuration of `domain`: its own prefix and root, and room for every agent of a system.
 pub fn config(domain: &Domain) -> Result<Config> {
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(domain.prefix().as_bytes()).map_err(ipc("set the domain prefix"))?;
+    cfg.global.prefix =
+        FileName::new(domain.prefix().as_bytes()).map_err(ipc("set the domain prefix"))?;
     let root = format!("{}/", domain.root().display());
     cfg.global
         .set_root_path(&Path::new(root.as_bytes()).map_err(ipc("set the domain root path"))?);
@@ -69,7 +71,9 @@ pub(crate) fn open_table(
 }
 
 /// Creates the daemon's table with every slot empty (daemon only).
-pub(crate) fn create_table(node: &Node<ipc::Service>) -> Result<blackboard::PortFactory<ipc::Service, SlotIndex>> {
+pub(crate) fn create_table(
+    node: &Node<ipc::Service>,
+) -> Result<blackboard::PortFactory<ipc::Service, SlotIndex>> {
     let mut builder = node
         .service_builder(&name("whatisthis/table")?)
         .blackboard_creator::<SlotIndex>()
@@ -102,11 +106,17 @@ pub(crate) fn replies(node: &Node<ipc::Service>) -> Result<event::PortFactory<ip
 }
 
 /// A key's trigger: notified once per accepted write.
-pub(crate) fn trigger(node: &Node<ipc::Service>, key: &str) -> Result<event::PortFactory<ipc::Service>> {
+pub(crate) fn trigger(
+    node: &Node<ipc::Service>,
+    key: &str,
+) -> Result<event::PortFactory<ipc::Service>> {
     event_service(node, &format!("whatisthis/trigger/{key}"))
 }
 
-fn event_service(node: &Node<ipc::Service>, service: &str) -> Result<event::PortFactory<ipc::Service>> {
+fn event_service(
+    node: &Node<ipc::Service>,
+    service: &str,
+) -> Result<event::PortFactory<ipc::Service>> {
     node.service_builder(&name(service)?)
         .event()
         .open_or_create()
@@ -115,7 +125,10 @@ fn event_service(node: &Node<ipc::Service>, service: &str) -> Result<event::Port
 
 /// A key's payload channel. Each reader keeps the current sample plus a few newer ones that are not yet
 /// accepted, so it borrows up to 4; queues overflow safely so a slow reader never blocks a writer.
-pub(crate) fn payload<P: PayloadType>(node: &Node<ipc::Service>, key: &str) -> Result<PayloadService<P>> {
+pub(crate) fn payload<P: PayloadType>(
+    node: &Node<ipc::Service>,
+    key: &str,
+) -> Result<PayloadService<P>> {
     let service = format!("whatisthis/data/{key}");
     node.service_builder(&name(&service)?)
         .publish_subscribe::<[P::Elem]>()
@@ -175,7 +188,9 @@ impl Drop for DomainLeftovers {
 /// If no node of `domain` is alive, removes what iceoryx2 leaves behind: the shared-memory files with the
 /// domain's prefix and the domain's root directory. Returns whether it removed anything.
 pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
-    let Ok(cfg) = config(domain) else { return false };
+    let Ok(cfg) = config(domain) else {
+        return false;
+    };
     remove_dead_nodes(&cfg);
     let mut alive = 0usize;
     let _ = Node::<ipc::Service>::list(&cfg, |state| {

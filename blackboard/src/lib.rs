@@ -22,4 +22,4 @@ pub use daemon::Daemon;
 pub use error::{Error, Result};
 pub use payload::{PayloadReader, PayloadView, PayloadWriter};
 pub use space::{Space, SpaceBuilder, With, WriteOptions, WriteOutcome};
-pub use trigger::{Flow, Trigger, Wake, Waiter};
+pub use trigger::{Flow, Trigger, Waiter, Wake};

@@ -20,8 +20,9 @@ use crate::ipc as services;
 use crate::space::{Space, WriteOptions, WriteOutcome};
 use crate::trigger::Trigger;
 
-/// Samples a reader keeps besides the current one.
-const KEEP_NEWER: usize = 2;
+/// Samples a reader keeps besides the current one; with the current one and the one being received this stays
+/// within the channel's 4 borrowed samples.
+const KEEP_NEWER: usize = 3;
 
 /// Writes payloads of kind `P` to one key.
 pub struct PayloadWriter<'s, P: PayloadType> {
@@ -87,15 +88,20 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
         // SAFETY: the elements are plain numbers (u8, i16, f32: `Pod`, every bit pattern valid) in shared memory
         // that the kernel zero-filled when it was mapped, so viewing it as initialised is sound; `fill` then
         // overwrites what it needs. This is what lets a camera write a frame straight into shared memory.
-        let elems: &mut [P::Elem] =
-            unsafe { std::slice::from_raw_parts_mut(elems.as_mut_ptr().cast::<P::Elem>(), elems.len()) };
+        let elems: &mut [P::Elem] = unsafe {
+            std::slice::from_raw_parts_mut(elems.as_mut_ptr().cast::<P::Elem>(), elems.len())
+        };
         fill(&mut header, elems);
         *P::tag_mut(&mut header) = tag;
         // SAFETY: as above, every element is a valid value.
         let mut sample = unsafe { sample.assume_init() };
         *sample.user_header_mut() = header;
-        sample.send().map_err(ipc(format!("publish a sample of {}", self.key)))?;
-        let mut req = self.space.request(Op::Write, P::KIND as u8, self.key_name, options);
+        sample
+            .send()
+            .map_err(ipc(format!("publish a sample of {}", self.key)))?;
+        let mut req = self
+            .space
+            .request(Op::Write, P::KIND as u8, self.key_name, options);
         req.payload_seq = tag.seq;
         req.len = len as u64;
         req.elem_bytes = elem_bytes as u32;
@@ -210,16 +216,19 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
     }
 
     fn drain(&mut self) -> Result<()> {
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(ipc(format!("receive a sample of {}", self.key)))?
-        {
-            if self.newer.len() > KEEP_NEWER {
+        loop {
+            // Room for one more borrow before taking it; the oldest pending sample is the least likely to be accepted.
+            if self.newer.len() >= KEEP_NEWER {
                 self.newer.pop_front();
             }
-            self.newer.push_back(sample);
+            match self
+                .subscriber
+                .receive()
+                .map_err(ipc(format!("receive a sample of {}", self.key)))?
+            {
+                Some(sample) => self.newer.push_back(sample),
+                None => return Ok(()),
+            }
         }
-        Ok(())
     }
 }

@@ -93,7 +93,9 @@ impl Snapshot {
         }
         for e in saved.entries {
             let kind = ValueKind::from_u8(e.kind);
-            let Ok(key) = KeyName::new(&e.key) else { continue };
+            let Ok(key) = KeyName::new(&e.key) else {
+                continue;
+            };
             if e.slot >= MAX_ENTRIES || kind.is_payload() {
                 continue;
             }
@@ -101,7 +103,9 @@ impl Snapshot {
             let value = match kind {
                 ValueKind::Nothing => SmallValue::empty(),
                 _ => {
-                    let Some(v) = decode_raw(kind, &e.value) else { continue };
+                    let Some(v) = decode_raw(kind, &e.value) else {
+                        continue;
+                    };
                     match v.encode() {
                         Ok(enc) => enc,
                         Err(_) => continue,

@@ -117,7 +117,8 @@ impl SpaceBuilder {
             None => Domain::resolve(None)?,
         };
         let cfg = services::config(&domain)?;
-        let node_name = NodeName::new(&sanitize(&self.name)).map_err(ipc("name the client node"))?;
+        let node_name =
+            NodeName::new(&sanitize(&self.name)).map_err(ipc("name the client node"))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&cfg)
@@ -126,7 +127,10 @@ impl SpaceBuilder {
             .map_err(ipc("create the client node"))?;
         let domain_copy = domain.clone();
         let table = wait_for_table(&node, &domain, self.wait_for_daemon)?;
-        let reader = table.reader_builder().create().map_err(ipc("create the table reader"))?;
+        let reader = table
+            .reader_builder()
+            .create()
+            .map_err(ipc("create the table reader"))?;
         let mut handles = Vec::with_capacity(MAX_ENTRIES);
         for i in 0..MAX_ENTRIES {
             handles.push(
@@ -136,9 +140,15 @@ impl SpaceBuilder {
             );
         }
         let requests = services::requests(&node)?;
-        let client = requests.client_builder().create().map_err(ipc("create the request client"))?;
+        let client = requests
+            .client_builder()
+            .create()
+            .map_err(ipc("create the request client"))?;
         let wake_service = services::daemon_wake(&node)?;
-        let wake = wake_service.notifier_builder().create().map_err(ipc("create the daemon notifier"))?;
+        let wake = wake_service
+            .notifier_builder()
+            .create()
+            .map_err(ipc("create the daemon notifier"))?;
         let replies_service = services::replies(&node)?;
         let replies = replies_service
             .listener_builder()
@@ -167,7 +177,13 @@ impl SpaceBuilder {
 fn sanitize(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
         .take(48)
         .collect();
     if s.is_empty() {
@@ -295,7 +311,12 @@ impl Space {
     }
 
     /// Writes a small value with explicit options.
-    pub fn write_opts(&self, key: &str, value: &Value, options: WriteOptions) -> Result<WriteOutcome> {
+    pub fn write_opts(
+        &self,
+        key: &str,
+        value: &Value,
+        options: WriteOptions,
+    ) -> Result<WriteOutcome> {
         let key_name = KeyName::new(key)?;
         let kind = value.kind();
         if let Value::Text(text) = value {
@@ -403,7 +424,9 @@ impl Space {
         match Outcome::from_u8(verdict.outcome) {
             Outcome::Accepted => {
                 if verdict.slot != u32::MAX {
-                    self.slots.borrow_mut().insert(key.to_owned(), verdict.slot as usize);
+                    self.slots
+                        .borrow_mut()
+                        .insert(key.to_owned(), verdict.slot as usize);
                 }
                 Ok(WriteOutcome::Accepted {
                     seq: verdict.seq,

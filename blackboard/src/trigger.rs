@@ -122,7 +122,11 @@ impl Waiter {
         }
         let mut timer_guards = Vec::new();
         for &period in &self.timers {
-            timer_guards.push(waitset.attach_interval(period).map_err(ipc("attach a timer"))?);
+            timer_guards.push(
+                waitset
+                    .attach_interval(period)
+                    .map_err(ipc("attach a timer"))?,
+            );
         }
         let mut failure = None;
         let result = waitset.wait_and_process(|id| {
@@ -154,6 +158,8 @@ impl Waiter {
         if let Some(e) = failure {
             return Err(e);
         }
-        result.map(|_| ()).map_err(ipc("wait for triggers and timers"))
+        result
+            .map(|_| ())
+            .map_err(ipc("wait for triggers and timers"))
     }
 }

@@ -21,7 +21,9 @@ pub struct Domain(String);
 #[derive(Debug, thiserror::Error)]
 pub enum DomainError {
     /// Empty, too long, or with characters other than ASCII letters, digits, `-` and `_`.
-    #[error("invalid domain name {0:?}: use 1 to {MAX_DOMAIN_LEN} ASCII letters, digits, '-' or '_'")]
+    #[error(
+        "invalid domain name {0:?}: use 1 to {MAX_DOMAIN_LEN} ASCII letters, digits, '-' or '_'"
+    )]
     Invalid(String),
 }
 

@@ -94,7 +94,10 @@ pub struct Label {
 impl Label {
     /// The empty label.
     pub const fn empty() -> Self {
-        Self { len: 0, bytes: [0u8; 31] }
+        Self {
+            len: 0,
+            bytes: [0u8; 31],
+        }
     }
 
     /// Stores `text`, cut at a character boundary to at most 31 bytes.
@@ -139,7 +142,10 @@ mod tests {
         assert_eq!(KeyName::new("camera").unwrap().as_str(), "camera");
         assert_eq!(KeyName::new("a/b.c-d_1").unwrap().as_str(), "a/b.c-d_1");
         assert_eq!(KeyName::new(""), Err(KeyError::Empty));
-        assert!(matches!(KeyName::new(&"k".repeat(65)), Err(KeyError::TooLong(_))));
+        assert!(matches!(
+            KeyName::new(&"k".repeat(65)),
+            Err(KeyError::TooLong(_))
+        ));
         assert!(KeyName::new(&"k".repeat(64)).is_ok());
         assert!(matches!(KeyName::new("a b"), Err(KeyError::BadChar(_))));
     }

@@ -133,7 +133,12 @@ pub enum KeyCheckError {
 
 /// Checks a write of `kind` with `len` (bytes of text, elements of a payload) against the declaration of `key`,
 /// if it has one. Writing nothing (invalidating) fits every key.
-pub fn check(key: &str, kind: ValueKind, len: usize, elem_bytes: usize) -> Result<(), KeyCheckError> {
+pub fn check(
+    key: &str,
+    kind: ValueKind,
+    len: usize,
+    elem_bytes: usize,
+) -> Result<(), KeyCheckError> {
     if kind == ValueKind::Nothing {
         return Ok(());
     }
@@ -152,7 +157,11 @@ pub fn check(key: &str, kind: ValueKind, len: usize, elem_bytes: usize) -> Resul
                     key: key.to_owned(),
                     len,
                     max: s.max_len,
-                    unit: if kind.is_payload() { "elements" } else { "bytes" },
+                    unit: if kind.is_payload() {
+                        "elements"
+                    } else {
+                        "bytes"
+                    },
                 });
             }
             Ok(())
@@ -176,9 +185,18 @@ mod tests {
     #[test]
     fn declared_keys_check_kind_and_size() {
         assert!(check(TEXT, ValueKind::Text, 10, 1).is_ok());
-        assert!(matches!(check(TEXT, ValueKind::Int, 8, 1), Err(KeyCheckError::WrongType { .. })));
-        assert!(matches!(check(TEXT, ValueKind::Text, 1001, 1), Err(KeyCheckError::TooLarge { .. })));
-        assert!(matches!(check(CAMERA, ValueKind::Int, 8, 1), Err(KeyCheckError::WrongType { .. })));
+        assert!(matches!(
+            check(TEXT, ValueKind::Int, 8, 1),
+            Err(KeyCheckError::WrongType { .. })
+        ));
+        assert!(matches!(
+            check(TEXT, ValueKind::Text, 1001, 1),
+            Err(KeyCheckError::TooLarge { .. })
+        ));
+        assert!(matches!(
+            check(CAMERA, ValueKind::Int, 8, 1),
+            Err(KeyCheckError::WrongType { .. })
+        ));
         assert!(check(CAMERA, ValueKind::Nothing, 0, 1).is_ok());
         assert!(check("anything", ValueKind::Float, 8, 1).is_ok());
         assert!(check("stress/0", ValueKind::Frame, MAX_PAYLOAD_BYTES + 1, 1).is_err());

@@ -18,5 +18,7 @@ pub mod value;
 pub use domain::Domain;
 pub use entry::{EntryHeader, EntrySlot, MAX_ENTRIES};
 pub use key::{KeyName, Label};
-pub use payload::{Audio, AudioHeader, FeatureHeader, Features, Frame, FrameHeader, PayloadTag, PayloadType};
+pub use payload::{
+    Audio, AudioHeader, FeatureHeader, Features, Frame, FrameHeader, PayloadTag, PayloadType,
+};
 pub use value::{Face, Mouth, Value, ValueKind};

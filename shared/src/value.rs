@@ -232,7 +232,9 @@ impl Value {
                 .try_into()
                 .ok()
                 .map(|a| Self::Float(f64::from_le_bytes(a))),
-            ValueKind::Text => std::str::from_utf8(b).ok().map(|s| Self::Text(s.to_owned())),
+            ValueKind::Text => std::str::from_utf8(b)
+                .ok()
+                .map(|s| Self::Text(s.to_owned())),
             ValueKind::Face => match b {
                 [m, e] => {
                     let mouth = match m {
@@ -272,7 +274,9 @@ impl Value {
                 .map(Self::Float)
                 .ok_or_else(|| fail("float")),
             Some(ValueKind::Text) => Ok(Self::Text(text.to_owned())),
-            Some(ValueKind::Face) => parse_face(text).ok_or_else(|| fail("face (e.g. mouth=open,expression=happy)")),
+            Some(ValueKind::Face) => {
+                parse_face(text).ok_or_else(|| fail("face (e.g. mouth=open,expression=happy)"))
+            }
             Some(_) => Err(fail("a small value kind")),
             None => Ok(match text {
                 "true" | "True" => Self::Bool(true),
@@ -387,12 +391,17 @@ mod tests {
         assert_eq!(Value::parse_cli("1.5", None), Ok(Value::Float(1.5)));
         assert_eq!(Value::parse_cli("true", None), Ok(Value::Bool(true)));
         assert_eq!(Value::parse_cli("cup", None), Ok(Value::Text("cup".into())));
-        assert_eq!(Value::parse_cli("2", Some(ValueKind::Text)), Ok(Value::Text("2".into())));
+        assert_eq!(
+            Value::parse_cli("2", Some(ValueKind::Text)),
+            Ok(Value::Text("2".into()))
+        );
         assert!(Value::parse_cli("x", Some(ValueKind::Int)).is_err());
         assert!(Value::parse_cli("nan", Some(ValueKind::Float)).is_err());
         assert!(Value::parse_cli("mouth=wide", Some(ValueKind::Face)).is_err());
         assert_eq!(
-            Value::parse_cli("mouth=open,expression=happy", Some(ValueKind::Face)).unwrap().to_string(),
+            Value::parse_cli("mouth=open,expression=happy", Some(ValueKind::Face))
+                .unwrap()
+                .to_string(),
             "mouth=open,expression=happy"
         );
     }

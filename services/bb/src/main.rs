@@ -13,7 +13,11 @@ use shared::{clock, keys, Domain};
 
 /// Inspect and write the whatisthis blackboard.
 #[derive(Parser, Debug)]
-#[command(version, about, after_help = "Exit status: 0 ok, 1 error, 3 write refused by the priority rule.")]
+#[command(
+    version,
+    about,
+    after_help = "Exit status: 0 ok, 1 error, 3 write refused by the priority rule."
+)]
 struct Args {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long, global = true)]
@@ -49,7 +53,7 @@ enum Command {
         #[arg(allow_hyphen_values = true)]
         value: String,
         /// Seconds the value stays valid (default: no expiry).
-        #[arg(long, value_parser = positive_secs)]
+        #[arg(long, allow_hyphen_values = true, value_parser = positive_secs)]
         validity: Option<f64>,
         /// Write priority.
         #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = finite)]
@@ -102,7 +106,8 @@ fn finite(s: &str) -> Result<f64, String> {
 }
 
 fn small_kind(s: &str) -> Result<ValueKind, String> {
-    ValueKind::parse_small(s).ok_or_else(|| format!("{s:?} is not one of bool, int, float, text, face"))
+    ValueKind::parse_small(s)
+        .ok_or_else(|| format!("{s:?} is not one of bool, int, float, text, face"))
 }
 
 fn main() {
@@ -151,7 +156,11 @@ fn run(args: Args) -> anyhow::Result<i32> {
             let outcome = space.with(None, priority).invalidate(&key)?;
             Ok(report(&outcome))
         }
-        Command::Watch { key, count, duration } => watch(&space, &key, count, duration),
+        Command::Watch {
+            key,
+            count,
+            duration,
+        } => watch(&space, &key, count, duration),
         Command::Hz { key, duration } => hz(&space, &key, duration),
     }
 }
@@ -184,7 +193,10 @@ fn get(space: &Space, key: &str, default: Option<String>) -> anyhow::Result<i32>
         } else {
             match s.small_value(now) {
                 Some(v) => v.to_string(),
-                None => bail!("entry {key:?} holds bytes that do not decode as {}", s.header.kind().name()),
+                None => bail!(
+                    "entry {key:?} holds bytes that do not decode as {}",
+                    s.header.kind().name()
+                ),
             }
         };
         println!("{line}");
@@ -197,13 +209,21 @@ fn get(space: &Space, key: &str, default: Option<String>) -> anyhow::Result<i32>
     println!("none");
     if slot.is_none() && keys::spec(key).is_none() {
         // The paper's read of an unknown key gives "none"; a script still learns that nothing by that name exists.
-        eprintln!("bb: unknown key {key:?}: never written in domain {} and not a system key", space.domain());
+        eprintln!(
+            "bb: unknown key {key:?}: never written in domain {} and not a system key",
+            space.domain()
+        );
         return Ok(1);
     }
     Ok(0)
 }
 
-fn watch(space: &Space, key: &str, count: Option<u64>, duration: Option<f64>) -> anyhow::Result<i32> {
+fn watch(
+    space: &Space,
+    key: &str,
+    count: Option<u64>,
+    duration: Option<f64>,
+) -> anyhow::Result<i32> {
     let trigger = space.trigger(key)?;
     let until = duration.map(|d| Instant::now() + Duration::from_secs_f64(d));
     let mut seen = space.entry(key).map_or(0, |s| s.header.seq);
@@ -212,11 +232,15 @@ fn watch(space: &Space, key: &str, count: Option<u64>, duration: Option<f64>) ->
         if count.is_some_and(|c| printed >= c) || until.is_some_and(|u| Instant::now() >= u) {
             return Ok(0);
         }
-        let n = trigger.wait(Duration::from_millis(200)).context("watch interrupted")?;
+        let n = trigger
+            .wait(Duration::from_millis(200))
+            .context("watch interrupted")?;
         if n == 0 {
             continue;
         }
-        let Some(slot) = space.entry(key) else { continue };
+        let Some(slot) = space.entry(key) else {
+            continue;
+        };
         let missed = slot.header.seq.saturating_sub(seen).saturating_sub(1);
         seen = slot.header.seq;
         println!("{}", show::watch_line(space, key, &slot, missed)?);
@@ -233,15 +257,23 @@ fn hz(space: &Space, key: &str, duration: Option<f64>) -> anyhow::Result<i32> {
     loop {
         if duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d) {
             let secs = start.elapsed().as_secs_f64();
-            println!("average rate: {:.2} Hz over {secs:.1} s ({total} writes)", total as f64 / secs);
+            println!(
+                "average rate: {:.2} Hz over {secs:.1} s ({total} writes)",
+                total as f64 / secs
+            );
             return Ok(0);
         }
-        let n = trigger.wait(Duration::from_millis(100)).context("hz interrupted")?;
+        let n = trigger
+            .wait(Duration::from_millis(100))
+            .context("hz interrupted")?;
         in_window += n;
         total += n;
         let el = window_start.elapsed().as_secs_f64();
         if el >= 1.0 {
-            println!("{key}: {:.2} Hz ({in_window} writes in {el:.2} s)", in_window as f64 / el);
+            println!(
+                "{key}: {:.2} Hz ({in_window} writes in {el:.2} s)",
+                in_window as f64 / el
+            );
             window_start = Instant::now();
             in_window = 0;
         }

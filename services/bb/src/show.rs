@@ -47,7 +47,11 @@ pub fn list_table(entries: &[EntrySlot], now: u64) -> String {
             h.kind().name(),
             if h.is_valid(now) { "yes" } else { "no" },
             fmt_opt(h.age(now), "s"),
-            if h.expires_ns == 0 { "forever".into() } else { fmt_opt(h.validity_left(now), "s") },
+            if h.expires_ns == 0 {
+                "forever".into()
+            } else {
+                fmt_opt(h.validity_left(now), "s")
+            },
             h.priority,
             format!("{}[{}]", h.writer_name.as_str(), h.writer_pid),
             h.rate_hz,
@@ -173,7 +177,12 @@ pub fn payload_summary(space: &Space, key: &str, kind: ValueKind) -> anyhow::Res
 }
 
 /// One line of `bb watch`.
-pub fn watch_line(space: &Space, key: &str, slot: &EntrySlot, missed: u64) -> anyhow::Result<String> {
+pub fn watch_line(
+    space: &Space,
+    key: &str,
+    slot: &EntrySlot,
+    missed: u64,
+) -> anyhow::Result<String> {
     let now = clock::now_ns();
     let h = &slot.header;
     let value = if !h.is_valid(now) {
@@ -183,13 +192,21 @@ pub fn watch_line(space: &Space, key: &str, slot: &EntrySlot, missed: u64) -> an
     } else {
         value_text(slot, now)
     };
-    let missed = if missed > 0 { format!(" (+{missed} more since last line)") } else { String::new() };
+    let missed = if missed > 0 {
+        format!(" (+{missed} more since last line)")
+    } else {
+        String::new()
+    };
     Ok(format!(
         "seq {} priority {} writer {}[{}] validity {}: {value}{missed}",
         h.seq,
         h.priority,
         h.writer_name.as_str(),
         h.writer_pid,
-        if h.expires_ns == 0 { "forever".into() } else { fmt_opt(h.validity_left(now), "s") },
+        if h.expires_ns == 0 {
+            "forever".into()
+        } else {
+            fmt_opt(h.validity_left(now), "s")
+        },
     ))
 }

@@ -18,7 +18,8 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     blackboard::logging::init("blackboardd");
     let domain = Domain::resolve(args.domain.as_deref())?;
-    let daemon = blackboard::Daemon::start(&domain).with_context(|| format!("blackboardd: domain {domain}"))?;
+    let daemon = blackboard::Daemon::start(&domain)
+        .with_context(|| format!("blackboardd: domain {domain}"))?;
     let r = daemon.report();
     tracing::info!(
         "blackboardd serving domain {domain} (pid {}; cleaned {} dead process(es); recovered {} entries from the \

@@ -1,0 +1,177 @@
+//! Write→trigger latency and idle cost of the blackboard, measured between two real processes.
+
+use std::time::{Duration, Instant};
+
+use blackboard::{Space, WriteOptions};
+use clap::{Args, ValueEnum};
+use hdrhistogram::Histogram;
+use serde_json::json;
+use shared::{clock, FeatureHeader, Features, Frame, FrameHeader};
+
+/// What a benchmark writes.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Kind {
+    /// 384 f32 features (1,536 bytes + header).
+    Features,
+    /// A 640×480 RGB frame (921,600 bytes).
+    Frame,
+}
+
+/// `bench-write` options.
+#[derive(Args, Debug)]
+pub struct WriteArgs {
+    #[arg(long, value_enum)]
+    kind: Kind,
+    #[arg(long, default_value = "bench")]
+    key: String,
+    #[arg(long, default_value_t = 10_000)]
+    count: u64,
+    #[arg(long, default_value_t = 1000)]
+    pause_us: u64,
+    /// Fill every byte of each payload (measures the fill, not the transport).
+    #[arg(long)]
+    fill: bool,
+}
+
+/// `bench-read` options.
+#[derive(Args, Debug)]
+pub struct ReadArgs {
+    #[arg(long, value_enum)]
+    kind: Kind,
+    #[arg(long, default_value = "bench")]
+    key: String,
+    #[arg(long, default_value_t = 10_000)]
+    count: u64,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 120.0)]
+    max_seconds: f64,
+}
+
+/// Writes the benchmark's payloads.
+pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
+    let options = WriteOptions {
+        validity: Some(1.0),
+        priority: 1.0,
+    };
+    let start = Instant::now();
+    match a.kind {
+        Kind::Features => {
+            let mut w = space.payload_writer::<Features>(&a.key)?;
+            for i in 0..a.count {
+                w.write_with(384, options, |h, v| {
+                    *h = FeatureHeader::new(384, i, clock::now_ns(), "bench");
+                    if a.fill {
+                        v.fill(i as f32);
+                    } else {
+                        v[0] = i as f32;
+                    }
+                })?;
+                std::thread::sleep(Duration::from_micros(a.pause_us));
+            }
+        }
+        Kind::Frame => {
+            let mut w = space.payload_writer::<Frame>(&a.key)?;
+            for i in 0..a.count {
+                w.write_with(640 * 480 * 3, options, |h, px| {
+                    *h = FrameHeader::rgb(640, 480, i, clock::now_ns());
+                    if a.fill {
+                        px.fill(i as u8);
+                    } else {
+                        px[0] = i as u8;
+                    }
+                })?;
+                std::thread::sleep(Duration::from_micros(a.pause_us));
+            }
+        }
+    }
+    println!(
+        "{}",
+        json!({"written": a.count, "seconds": start.elapsed().as_secs_f64()})
+    );
+    Ok(())
+}
+
+/// Waits for each write and records how long after the writer stamped it the sample was in hand.
+pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
+    let mut hist = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    let start = Instant::now();
+    let mut seen = 0u64;
+    let mut missing = 0u64;
+    let mut last_seq = 0u64;
+    match a.kind {
+        Kind::Features => {
+            let mut r = space.payload_reader::<Features>(&a.key)?;
+            let t = r.trigger()?;
+            println!("{}", json!({"ready": true}));
+            while seen < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+                if t.wait(Duration::from_millis(100))? == 0 {
+                    continue;
+                }
+                match r.latest()? {
+                    Some(v) if v.header().tag.seq != last_seq => {
+                        let lat = clock::now_ns().saturating_sub(v.header().tag.written_ns);
+                        last_seq = v.header().tag.seq;
+                        hist.record(lat.max(1))?;
+                        seen += 1;
+                    }
+                    Some(_) => {}
+                    None => missing += 1,
+                }
+            }
+        }
+        Kind::Frame => {
+            let mut r = space.payload_reader::<Frame>(&a.key)?;
+            let t = r.trigger()?;
+            println!("{}", json!({"ready": true}));
+            while seen < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+                if t.wait(Duration::from_millis(100))? == 0 {
+                    continue;
+                }
+                match r.latest()? {
+                    Some(v) if v.header().tag.seq != last_seq => {
+                        let lat = clock::now_ns().saturating_sub(v.header().tag.written_ns);
+                        last_seq = v.header().tag.seq;
+                        hist.record(lat.max(1))?;
+                        seen += 1;
+                    }
+                    Some(_) => {}
+                    None => missing += 1,
+                }
+            }
+        }
+    }
+    let us = |q: f64| hist.value_at_quantile(q) as f64 / 1e3;
+    println!(
+        "{}",
+        json!({"n": seen, "missing": missing, "p50_us": us(0.5), "p90_us": us(0.9), "p99_us": us(0.99),
+               "max_us": hist.max() as f64 / 1e3, "mean_us": hist.mean() / 1e3})
+    );
+    Ok(())
+}
+
+fn cpu_seconds() -> f64 {
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `u` is a valid rusage to fill for this process.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// An idle subscriber: waits on a trigger nobody writes and reports its own CPU use.
+pub fn idle(space: &Space, key: &str, seconds: f64) -> anyhow::Result<()> {
+    let t = space.trigger(key)?;
+    let before = cpu_seconds();
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < seconds {
+        t.wait(Duration::from_secs(1))?;
+    }
+    let used = cpu_seconds() - before;
+    let wall = start.elapsed().as_secs_f64();
+    println!(
+        "{}",
+        json!({"wall_s": wall, "cpu_s": used, "cpu_percent": 100.0 * used / wall})
+    );
+    Ok(())
+}

@@ -1,0 +1,247 @@
+//! `bbprobe`: real client processes that exercise the blackboard, for the multi-process tests and
+//! `scripts/bench blackboard`. Each subcommand is one agent-like process; results are JSON lines on stdout.
+
+mod bench;
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use blackboard::{Space, WriteOptions, WriteOutcome};
+use clap::{Parser, Subcommand};
+use serde_json::json;
+use shared::{clock, Domain, Value};
+
+/// Blackboard probe processes for tests and benchmarks.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Args {
+    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
+    #[arg(long, global = true)]
+    domain: Option<String>,
+    /// Agent name written as the writer of entries.
+    #[arg(long, global = true, default_value = "bbprobe")]
+    name: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Writes COUNT integers to KEY as fast as verdicts come; one JSON line per write.
+    Hammer {
+        #[arg(long)]
+        key: String,
+        #[arg(long)]
+        priority: f64,
+        /// Validity of each write in seconds (default: none).
+        #[arg(long)]
+        validity: Option<f64>,
+        #[arg(long)]
+        count: u64,
+        /// Pause between writes, microseconds.
+        #[arg(long, default_value_t = 0)]
+        pause_us: u64,
+    },
+    /// Counts accepted-write triggers of KEY until no trigger came for IDLE_MS; prints {"triggers":N}.
+    Count {
+        #[arg(long)]
+        key: String,
+        #[arg(long, default_value_t = 1000)]
+        idle_ms: u64,
+        /// Give up after this many seconds in all.
+        #[arg(long, default_value_t = 120.0)]
+        max_seconds: f64,
+    },
+    /// Writes an increasing counter to KEY every INTERVAL_MS for DURATION seconds, surviving daemon restarts.
+    Writer {
+        #[arg(long)]
+        key: String,
+        #[arg(long, default_value_t = 10)]
+        interval_ms: u64,
+        #[arg(long)]
+        duration: f64,
+    },
+    /// Reads KEY on every trigger for DURATION seconds; reports what it saw and the longest silence.
+    Reader {
+        #[arg(long)]
+        key: String,
+        #[arg(long)]
+        duration: f64,
+    },
+    /// Benchmark writer: COUNT payload writes of KIND (features or frame), one every PAUSE_US.
+    BenchWrite(bench::WriteArgs),
+    /// Benchmark reader: latency from write to trigger wake-up with the sample in hand.
+    BenchRead(bench::ReadArgs),
+    /// Waits on a trigger that never fires for SECONDS and reports the CPU time used.
+    Idle {
+        #[arg(long, default_value = "idle")]
+        key: String,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+}
+
+fn main() {
+    let args = Args::parse();
+    blackboard::logging::init("bbprobe");
+    if let Err(e) = run(args) {
+        eprintln!("bbprobe: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn open(args_domain: Option<&str>, name: &str) -> anyhow::Result<Space> {
+    let domain = Domain::resolve(args_domain)?;
+    Ok(Space::builder(name)
+        .domain(domain)
+        .wait_for_daemon(Some(Duration::from_secs(20)))
+        .request_timeout(Duration::from_secs(5))
+        .open()?)
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let space = open(args.domain.as_deref(), &args.name)?;
+    match args.command {
+        Command::Hammer {
+            key,
+            priority,
+            validity,
+            count,
+            pause_us,
+        } => hammer(&space, &key, priority, validity, count, pause_us),
+        Command::Count {
+            key,
+            idle_ms,
+            max_seconds,
+        } => count(&space, &key, idle_ms, max_seconds),
+        Command::Writer {
+            key,
+            interval_ms,
+            duration,
+        } => writer(&space, &key, interval_ms, duration),
+        Command::Reader { key, duration } => reader(&space, &key, duration),
+        Command::BenchWrite(a) => bench::write(&space, &a),
+        Command::BenchRead(a) => bench::read(&space, &a),
+        Command::Idle { key, seconds } => bench::idle(&space, &key, seconds),
+    }
+}
+
+fn hammer(
+    space: &Space,
+    key: &str,
+    priority: f64,
+    validity: Option<f64>,
+    count: u64,
+    pause_us: u64,
+) -> anyhow::Result<()> {
+    let options = WriteOptions { validity, priority };
+    let base = (priority * 1000.0) as i64 * 1_000_000;
+    for i in 0..count {
+        let sent_ns = clock::now_ns();
+        let outcome = space
+            .write_opts(key, &Value::Int(base + i as i64), options)
+            .with_context(|| format!("write {i} of {key}"))?;
+        let line = match outcome {
+            WriteOutcome::Accepted {
+                seq,
+                written_ns,
+                expires_ns,
+            } => json!({"priority": priority, "accepted": true, "seq": seq,
+                        "written_ns": written_ns, "expires_ns": expires_ns, "sent_ns": sent_ns}),
+            WriteOutcome::Refused {
+                held_priority,
+                held_until_ns,
+            } => json!({"priority": priority, "accepted": false, "held_priority": held_priority,
+                        "held_until_ns": held_until_ns, "sent_ns": sent_ns}),
+        };
+        println!("{line}");
+        if pause_us > 0 {
+            std::thread::sleep(Duration::from_micros(pause_us));
+        }
+    }
+    Ok(())
+}
+
+fn count(space: &Space, key: &str, idle_ms: u64, max_seconds: f64) -> anyhow::Result<()> {
+    let trigger = space.trigger(key)?;
+    println!("{}", json!({"ready": true}));
+    let start = Instant::now();
+    let mut total = 0u64;
+    let mut last = Instant::now();
+    let mut started = false;
+    while start.elapsed().as_secs_f64() < max_seconds {
+        let n = trigger.wait(Duration::from_millis(50))?;
+        if n > 0 {
+            total += n;
+            started = true;
+            last = Instant::now();
+        } else if started && last.elapsed() >= Duration::from_millis(idle_ms) {
+            break;
+        }
+    }
+    println!("{}", json!({"triggers": total}));
+    Ok(())
+}
+
+fn writer(space: &Space, key: &str, interval_ms: u64, duration: f64) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let (mut written, mut accepted, mut failed) = (0u64, 0u64, 0u64);
+    let mut last_ok = Instant::now();
+    let mut longest_gap = Duration::ZERO;
+    let mut i = 0i64;
+    while start.elapsed().as_secs_f64() < duration {
+        i += 1;
+        written += 1;
+        match space.write(key, i) {
+            Ok(o) if o.accepted() => {
+                accepted += 1;
+                longest_gap = longest_gap.max(last_ok.elapsed());
+                last_ok = Instant::now();
+            }
+            Ok(_) => {}
+            Err(e) => {
+                failed += 1;
+                eprintln!("bbprobe writer: {e}");
+            }
+        }
+        std::thread::sleep(Duration::from_millis(interval_ms));
+    }
+    println!(
+        "{}",
+        json!({"pid": std::process::id(), "written": written, "accepted": accepted, "failed": failed,
+               "longest_gap_ms": longest_gap.as_secs_f64() * 1e3, "last": i})
+    );
+    Ok(())
+}
+
+fn reader(space: &Space, key: &str, duration: f64) -> anyhow::Result<()> {
+    let trigger = space.trigger(key)?;
+    println!("{}", json!({"ready": true}));
+    let start = Instant::now();
+    let (mut wakes, mut reads) = (0u64, 0u64);
+    let mut last_value = 0i64;
+    let mut decreasing = 0u64;
+    let mut last_seen = Instant::now();
+    let mut longest_gap = Duration::ZERO;
+    while start.elapsed().as_secs_f64() < duration {
+        if trigger.wait(Duration::from_millis(50))? == 0 {
+            continue;
+        }
+        wakes += 1;
+        if let Some(Value::Int(v)) = space.read(key)? {
+            reads += 1;
+            if v < last_value {
+                decreasing += 1;
+            }
+            last_value = v;
+            longest_gap = longest_gap.max(last_seen.elapsed());
+            last_seen = Instant::now();
+        }
+    }
+    println!(
+        "{}",
+        json!({"pid": std::process::id(), "wakes": wakes, "reads": reads, "last": last_value,
+               "decreasing": decreasing, "longest_gap_ms": longest_gap.as_secs_f64() * 1e3})
+    );
+    Ok(())
+}
