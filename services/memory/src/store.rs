@@ -1,0 +1,352 @@
+//! The memory file: vocabulary and key–value pairs in one versioned binary file with a checksum.
+//!
+//! Layout (little-endian): magic `b"WITMEMv\0"`, format version (u32), dimension (u32), name count (u32), key
+//! count (u64), then each name as byte length (u32) and UTF-8, then one label (u32) per key, then the keys
+//! (key count × dimension f32), then the CRC-32 of everything before it (u32).
+//!
+//! Saving writes a temporary file in the same directory, fsyncs it, renames it over the old file and fsyncs
+//! the directory, so after a crash at any moment the file is either the old or the new version, whole. A file
+//! that fails any check is reported as [`StoreError::Corrupt`] and left in place; the caller decides, e.g.
+//! [`MemoryStore::quarantine`] moves it aside so a fresh memory can start without destroying it.
+
+use crate::{Associations, MemoryError};
+use std::fs::{self, File};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+/// First bytes of every memory file.
+const MAGIC: &[u8; 8] = b"WITMEMv\0";
+
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Bytes before the names: magic, version, dimension, name count, key count.
+const HEADER_LEN: usize = 8 + 4 + 4 + 4 + 8;
+
+/// Errors of the memory file.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The file system refused.
+    #[error("memory file {path}: cannot {action}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// What was being done ("read", "write", "rename", …).
+        action: &'static str,
+        /// The cause.
+        #[source]
+        source: io::Error,
+    },
+    /// The file is damaged or truncated; it was left as it is.
+    #[error(
+        "memory file {path} is damaged ({detail}); it was not changed. Move it aside (quarantine) to start \
+         with an empty memory, or restore a copy"
+    )]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What check failed.
+        detail: String,
+    },
+    /// The file was written by a newer or unknown format version.
+    #[error("memory file {path} has format version {version}; this program reads version {FORMAT_VERSION}")]
+    UnsupportedVersion {
+        /// The file.
+        path: PathBuf,
+        /// The version found.
+        version: u32,
+    },
+    /// The file holds features of another dimension (made with another vision model).
+    #[error(
+        "memory file {path} holds features of dimension {found}, but the vision model gives {expected}; use \
+         another memory file for this model, or quarantine this one"
+    )]
+    WrongDimension {
+        /// The file.
+        path: PathBuf,
+        /// The dimension in the file.
+        found: usize,
+        /// The dimension asked for.
+        expected: usize,
+    },
+}
+
+/// One memory file on disk.
+#[derive(Debug, Clone)]
+pub struct MemoryStore {
+    path: PathBuf,
+}
+
+impl MemoryStore {
+    /// The store at `path` (nothing is read or created yet).
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        Self { path: path.into() }
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Reads the file, checking it whole; `Ok(None)` when there is no file yet. `dim` is the dimension the
+    /// caller's features have; a file of another dimension is an error, not an empty memory.
+    pub fn load(&self, dim: usize) -> Result<Option<Associations>, StoreError> {
+        let bytes = match fs::read(&self.path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+            Err(source) => return Err(self.io("read", source)),
+        };
+        decode(&bytes, dim).map(Some).map_err(|e| match e {
+            Decode::Corrupt(detail) => StoreError::Corrupt {
+                path: self.path.clone(),
+                detail,
+            },
+            Decode::Version(version) => StoreError::UnsupportedVersion {
+                path: self.path.clone(),
+                version,
+            },
+            Decode::Dimension(found) => StoreError::WrongDimension {
+                path: self.path.clone(),
+                found,
+                expected: dim,
+            },
+        })
+    }
+
+    /// Writes `set` atomically (temporary file, fsync, rename, fsync of the directory).
+    pub fn save(&self, set: &Associations) -> Result<(), StoreError> {
+        let dir = match self.path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        fs::create_dir_all(&dir).map_err(|source| self.io("create its directory", source))?;
+        let mut tmp_name = self.path.file_name().unwrap_or_default().to_os_string();
+        tmp_name.push(format!(".tmp-{}", std::process::id()));
+        let tmp = dir.join(tmp_name);
+        let written = write_file(&tmp, set);
+        if let Err(source) = written {
+            let _ = fs::remove_file(&tmp);
+            return Err(StoreError::Io {
+                path: tmp,
+                action: "write",
+                source,
+            });
+        }
+        if let Err(source) = fs::rename(&tmp, &self.path) {
+            let _ = fs::remove_file(&tmp);
+            return Err(self.io("replace", source));
+        }
+        sync_dir(&dir).map_err(|source| StoreError::Io {
+            path: dir,
+            action: "sync the directory of",
+            source,
+        })
+    }
+
+    /// Moves the file aside to `<file>.corrupt-<unix seconds>` (with `-2`, `-3`, … if that exists) and returns
+    /// the new path, so that a fresh memory can be started while the damaged file is kept for inspection.
+    pub fn quarantine(&self) -> Result<PathBuf, StoreError> {
+        let seconds = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let base = format!("{}.corrupt-{seconds}", self.path.display());
+        let mut target = PathBuf::from(&base);
+        let mut n = 2;
+        while target.exists() {
+            target = PathBuf::from(format!("{base}-{n}"));
+            n += 1;
+        }
+        fs::rename(&self.path, &target).map_err(|source| self.io("move aside", source))?;
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            let _ = sync_dir(dir);
+        }
+        tracing::warn!(from = %self.path.display(), to = %target.display(), "memory file quarantined");
+        Ok(target)
+    }
+
+    fn io(&self, action: &'static str, source: io::Error) -> StoreError {
+        StoreError::Io {
+            path: self.path.clone(),
+            action,
+            source,
+        }
+    }
+}
+
+/// A writer that computes the CRC-32 of what passes through it.
+struct Checksummed<W: Write> {
+    inner: W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Checksummed<W> {
+    fn put(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.crc.update(bytes);
+        self.inner.write_all(bytes)
+    }
+}
+
+fn write_file(path: &Path, set: &Associations) -> io::Result<()> {
+    let file = File::create(path)?;
+    let mut out = Checksummed {
+        inner: BufWriter::with_capacity(1 << 20, file),
+        crc: crc32fast::Hasher::new(),
+    };
+    let too_big = |what| {
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("too many {what} for the format"),
+        )
+    };
+    let dim = u32::try_from(set.dim()).map_err(|_| too_big("dimensions"))?;
+    let names = u32::try_from(set.vocabulary().len()).map_err(|_| too_big("names"))?;
+    out.put(MAGIC)?;
+    out.put(&FORMAT_VERSION.to_le_bytes())?;
+    out.put(&dim.to_le_bytes())?;
+    out.put(&names.to_le_bytes())?;
+    out.put(&(set.len() as u64).to_le_bytes())?;
+    for name in set.vocabulary() {
+        out.put(&(name.len() as u32).to_le_bytes())?;
+        out.put(name.as_bytes())?;
+    }
+    put_u32s(&mut out, set.labels())?;
+    put_f32s(&mut out, set.keys())?;
+    let crc = out.crc.clone().finalize();
+    out.inner.write_all(&crc.to_le_bytes())?;
+    let file = out.inner.into_inner().map_err(|e| e.into_error())?;
+    file.sync_all()
+}
+
+/// Writes the values as little-endian bytes: directly from memory on little-endian machines, else in blocks.
+fn put_u32s<W: Write>(out: &mut Checksummed<W>, values: &[u32]) -> io::Result<()> {
+    if cfg!(target_endian = "little") {
+        return out.put(bytemuck::cast_slice(values));
+    }
+    for chunk in values.chunks(1 << 14) {
+        let block: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
+        out.put(&block)?;
+    }
+    Ok(())
+}
+
+fn put_f32s<W: Write>(out: &mut Checksummed<W>, values: &[f32]) -> io::Result<()> {
+    if cfg!(target_endian = "little") {
+        return out.put(bytemuck::cast_slice(values));
+    }
+    for chunk in values.chunks(1 << 14) {
+        let block: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
+        out.put(&block)?;
+    }
+    Ok(())
+}
+
+fn sync_dir(dir: &Path) -> io::Result<()> {
+    File::open(dir)?.sync_all()
+}
+
+/// Why bytes are not a memory file this build can use.
+enum Decode {
+    Corrupt(String),
+    Version(u32),
+    Dimension(usize),
+}
+
+/// Reads little-endian fields from a byte slice, failing instead of reading past its end.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], Decode> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len());
+        let Some(end) = end else {
+            return Err(Decode::Corrupt(format!("file ends inside the {what}")));
+        };
+        let slice = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(slice)
+    }
+
+    fn u32(&mut self, what: &str) -> Result<u32, Decode> {
+        let b = self.take(4, what)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+
+    fn u64(&mut self, what: &str) -> Result<u64, Decode> {
+        let b = self.take(8, what)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(b);
+        Ok(u64::from_le_bytes(a))
+    }
+}
+
+fn decode(bytes: &[u8], expected_dim: usize) -> Result<Associations, Decode> {
+    let corrupt = |s: &str| Decode::Corrupt(s.to_string());
+    if bytes.len() < HEADER_LEN + 4 {
+        return Err(Decode::Corrupt(format!(
+            "only {} bytes, shorter than a header",
+            bytes.len()
+        )));
+    }
+    if &bytes[..8] != MAGIC {
+        return Err(corrupt("not a whatisthis memory file (wrong magic bytes)"));
+    }
+    let (body, crc_bytes) = bytes.split_at(bytes.len() - 4);
+    let mut r = Reader { bytes: body, at: 8 };
+    let version = r.u32("header")?;
+    if version != FORMAT_VERSION {
+        return Err(Decode::Version(version));
+    }
+    let dim = r.u32("header")? as usize;
+    let names = r.u32("header")? as usize;
+    let keys = usize::try_from(r.u64("header")?).map_err(|_| corrupt("key count too large"))?;
+    // Checked before anything is allocated, so a damaged count cannot ask for terabytes.
+    let minimum = keys
+        .checked_mul(
+            dim.checked_add(1)
+                .ok_or_else(|| corrupt("dimension too large"))?,
+        )
+        .and_then(|n| n.checked_mul(4))
+        .and_then(|n| n.checked_add(names.checked_mul(4)?))
+        .and_then(|n| n.checked_add(HEADER_LEN + 4))
+        .ok_or_else(|| corrupt("counts in the header are impossibly large"))?;
+    if bytes.len() < minimum {
+        return Err(Decode::Corrupt(format!(
+            "truncated: {keys} keys of dimension {dim} need at least {minimum} bytes, the file has {}",
+            bytes.len()
+        )));
+    }
+    let stored_crc = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
+    if crc32fast::hash(body) != stored_crc {
+        return Err(corrupt(
+            "checksum mismatch: the file is truncated or was changed",
+        ));
+    }
+    if dim != expected_dim {
+        return Err(Decode::Dimension(dim));
+    }
+    let mut vocabulary = Vec::with_capacity(names);
+    for _ in 0..names {
+        let len = r.u32("names")? as usize;
+        let raw = r.take(len, "names")?;
+        let name = std::str::from_utf8(raw).map_err(|_| corrupt("a name is not UTF-8"))?;
+        vocabulary.push(name.to_string());
+    }
+    let labels: Vec<u32> = r
+        .take(keys * 4, "labels")?
+        .chunks_exact(4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    let floats: Vec<f32> = r
+        .take(keys * dim * 4, "keys")?
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if r.at != body.len() {
+        return Err(corrupt("unexpected bytes after the keys"));
+    }
+    Associations::from_parts(dim, vocabulary, floats, labels)
+        .map_err(|e: MemoryError| Decode::Corrupt(e.to_string()))
+}
