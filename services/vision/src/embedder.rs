@@ -1,0 +1,683 @@
+//! The model call: a loaded ONNX session plus its preprocessing, turning RGB frames into feature vectors.
+
+use std::path::{Path, PathBuf};
+
+use ort::session::builder::GraphOptimizationLevel;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
+use ort::value::{TensorElementType, TensorRef, ValueType};
+
+use crate::error::{Result, VisionError};
+use crate::preprocess::Preprocessor;
+use crate::spec::{FeatureSelect, ModelSpec};
+
+/// ONNX Runtime's graph optimisation levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Optimization {
+    /// No rewrites.
+    Disable,
+    /// Constant folding and redundant node removal.
+    Basic,
+    /// Plus operator fusions (attention, GELU, LayerNorm, …).
+    Extended,
+    /// Plus layout rewrites (NCHWc convolutions); the fastest on CPU.
+    #[default]
+    All,
+}
+
+/// How ONNX Runtime runs the model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmbedderOptions {
+    /// Intra-op threads, the calling thread included (this machine has 2 cores).
+    pub threads: usize,
+    /// Graph optimisation level.
+    pub optimization: Optimization,
+    /// Whether ONNX Runtime plans buffers once for the fixed input shape (helps when the shape never changes).
+    pub memory_pattern: bool,
+    /// Whether idle intra-op threads spin between operators. Off by default: on a 2-core machine shared with the
+    /// other agents, spinning threads burn the CPU the others need, and under such load the model call measured
+    /// slower with spinning than without.
+    pub spinning: bool,
+    /// ONNX Runtime library; `None` = [`crate::runtime::default_runtime_library`].
+    pub runtime_library: Option<PathBuf>,
+    /// Batch size the session is specialised for (`None`: keep the graph's dynamic batch). With a fixed batch,
+    /// ONNX Runtime can constant-fold subgraphs that depend on the input shape; for the DINOv2 export that is
+    /// the position-embedding interpolation, about 30 ms of every 1-thread call. [`Embedder::embed_batch`] then
+    /// runs frames in chunks of this size.
+    pub batch: Option<usize>,
+}
+
+impl Default for EmbedderOptions {
+    fn default() -> Self {
+        EmbedderOptions {
+            threads: 2,
+            optimization: Optimization::All,
+            memory_pattern: true,
+            spinning: false,
+            runtime_library: None,
+            batch: Some(1),
+        }
+    }
+}
+
+/// A borrowed, tightly packed RGB frame (`width × height × 3` bytes, row-major).
+#[derive(Debug, Clone, Copy)]
+pub struct RgbFrame<'a> {
+    /// The pixels.
+    pub data: &'a [u8],
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+/// A decoded image that owns its pixels.
+#[derive(Debug, Clone)]
+pub struct RgbImage {
+    /// Tightly packed RGB bytes.
+    pub data: Vec<u8>,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+impl RgbImage {
+    /// Reads and decodes a PNG or JPEG file into RGB (alpha dropped, grey expanded).
+    pub fn open(path: &Path) -> Result<Self> {
+        let read_error = |message: String| VisionError::ImageRead {
+            path: path.to_owned(),
+            message,
+        };
+        let decoded = image::ImageReader::open(path)
+            .map_err(|e| read_error(e.to_string()))?
+            .with_guessed_format()
+            .map_err(|e| read_error(e.to_string()))?
+            .decode()
+            .map_err(|e| read_error(e.to_string()))?
+            .into_rgb8();
+        let (width, height) = decoded.dimensions();
+        Ok(RgbImage {
+            data: decoded.into_raw(),
+            width,
+            height,
+        })
+    }
+
+    /// A borrowed view of the pixels.
+    pub fn frame(&self) -> RgbFrame<'_> {
+        RgbFrame {
+            data: &self.data,
+            width: self.width,
+            height: self.height,
+        }
+    }
+}
+
+/// A vision model ready to turn frames into feature vectors.
+///
+/// One call = preprocess into a reused input buffer, run the session, copy the selected feature out. `run` takes
+/// `&mut self` because an ONNX Runtime session must not be run from two threads at once.
+pub struct Embedder {
+    spec: ModelSpec,
+    session: Session,
+    preprocessor: Preprocessor,
+    input: Vec<f32>,
+    run_options: RunOptions<HasSelectedOutputs>,
+    /// `Some(n)` when the graph's batch dimension is fixed.
+    fixed_batch: Option<usize>,
+}
+
+impl Embedder {
+    /// Loads the model of `spec`, checks its input and output against the spec (names, shapes, feature
+    /// dimension — the last with one warm-up run) and prepares the buffers.
+    pub fn load(spec: ModelSpec, options: &EmbedderOptions) -> Result<Self> {
+        spec.validate()?;
+        let path = spec.resolved_path();
+        check_model_file(&spec, &path)?;
+        let environment = crate::runtime::environment(options.runtime_library.as_deref())?;
+        let model_error = |message: String| VisionError::ModelLoad {
+            model: spec.name.clone(),
+            path: path.clone(),
+            message,
+        };
+        let commit = |options: &EmbedderOptions, batch_override: Option<(&str, usize)>| {
+            let mut builder = build_session(&environment, options).map_err(&model_error)?;
+            if let Some((symbol, n)) = batch_override {
+                builder = builder
+                    .with_dimension_override(symbol, n as i64)
+                    .map_err(|e| model_error(e.to_string()))?;
+            }
+            builder
+                .commit_from_file(&path)
+                .map_err(|e| model_error(e.to_string()))
+        };
+        // The batch dimension's symbol is only known once the graph is loaded, so specialising it takes a first,
+        // unoptimised (cheap) load to read the signature.
+        let probe_options = EmbedderOptions {
+            optimization: Optimization::Disable,
+            threads: 1,
+            ..options.clone()
+        };
+        let first = if options.batch.is_some() {
+            &probe_options
+        } else {
+            options
+        };
+        let mut session = commit(first, None)?;
+        let mut batch = check_signature(&spec, &session)?;
+        match (options.batch, batch.fixed, batch.symbol.clone()) {
+            (Some(n), None, Some(symbol)) => {
+                session = commit(options, Some((&symbol, n.max(1))))?;
+                batch = check_signature(&spec, &session)?;
+            }
+            (Some(_), _, _) => session = commit(options, None)?,
+            (None, _, _) => {}
+        }
+        let fixed_batch = batch.fixed;
+        let run_options = RunOptions::new()
+            .map_err(|e| model_error(e.to_string()))?
+            .with_outputs(OutputSelector::no_default().with(spec.selected_output()));
+        let preprocessor = Preprocessor::new(&spec)?;
+        let input = vec![0.0; preprocessor.input_len()];
+        let mut embedder = Embedder {
+            spec,
+            session,
+            preprocessor,
+            input,
+            run_options,
+            fixed_batch,
+        };
+        embedder.warm_up()?;
+        tracing::info!(
+            model = %embedder.spec.name,
+            path = %path.display(),
+            dim = embedder.spec.dim,
+            feature = %embedder.spec.feature,
+            threads = options.threads,
+            "loaded vision model"
+        );
+        Ok(embedder)
+    }
+
+    /// Runs one all-zero input: proves the output really has `dim` values and takes ONNX Runtime's slow first run
+    /// out of the first frame.
+    fn warm_up(&mut self) -> Result<()> {
+        let batch = self.fixed_batch.unwrap_or(1).max(1);
+        let zeros = vec![0.0; self.preprocessor.input_len() * batch];
+        let mut out = vec![0.0; self.spec.dim * batch];
+        self.embed_preprocessed(&zeros, batch, &mut out)
+            .map_err(|e| match e {
+                VisionError::Inference { model, message } => {
+                    VisionError::ModelMismatch { model, message }
+                }
+                other => other,
+            })
+    }
+
+    /// The spec this embedder was loaded from.
+    pub fn spec(&self) -> &ModelSpec {
+        &self.spec
+    }
+
+    /// Length of every feature vector.
+    pub fn dim(&self) -> usize {
+        self.spec.dim
+    }
+
+    /// Floats in one preprocessed image (`3 × S × S`).
+    pub fn input_len(&self) -> usize {
+        self.preprocessor.input_len()
+    }
+
+    /// Preprocesses one frame into `out` ([`Self::input_len`] floats) exactly as the embed calls do.
+    pub fn preprocess(&mut self, frame: RgbFrame<'_>, out: &mut [f32]) -> Result<()> {
+        self.preprocessor
+            .run(frame.data, frame.width, frame.height, out)
+    }
+
+    /// The feature vector of one frame, written into `out` (`dim` floats) — e.g. straight into a shared-memory
+    /// sample.
+    pub fn embed_into(&mut self, frame: RgbFrame<'_>, out: &mut [f32]) -> Result<()> {
+        if !matches!(self.fixed_batch, None | Some(1)) {
+            let feature = self.embed_batch(&[frame])?.concat();
+            if out.len() != feature.len() {
+                return Err(VisionError::Inference {
+                    model: self.spec.name.clone(),
+                    message: format!(
+                        "output buffer holds {} floats, want {}",
+                        out.len(),
+                        feature.len()
+                    ),
+                });
+            }
+            out.copy_from_slice(&feature);
+            return Ok(());
+        }
+        self.preprocessor
+            .run(frame.data, frame.width, frame.height, &mut self.input)?;
+        run_model(
+            &mut self.session,
+            &self.run_options,
+            &self.spec,
+            &self.input,
+            1,
+            out,
+        )
+    }
+
+    /// The feature vector of one tightly packed RGB frame of any size.
+    pub fn embed_rgb(&mut self, rgb: &[u8], width: u32, height: u32) -> Result<Vec<f32>> {
+        let mut out = vec![0.0; self.spec.dim];
+        self.embed_into(
+            RgbFrame {
+                data: rgb,
+                width,
+                height,
+            },
+            &mut out,
+        )?;
+        Ok(out)
+    }
+
+    /// The feature vectors of several frames: one run when the graph's batch is dynamic, else chunks of its
+    /// fixed batch size (the last one padded with zeros).
+    pub fn embed_batch(&mut self, frames: &[RgbFrame<'_>]) -> Result<Vec<Vec<f32>>> {
+        let (len, dim) = (self.preprocessor.input_len(), self.spec.dim);
+        let step = self.fixed_batch.unwrap_or(frames.len()).max(1);
+        let mut input = vec![0.0; len * step];
+        let mut out = vec![0.0; dim * step];
+        let mut features = Vec::with_capacity(frames.len());
+        for chunk in frames.chunks(step) {
+            input.fill(0.0);
+            for (frame, slot) in chunk.iter().zip(input.chunks_exact_mut(len)) {
+                self.preprocessor
+                    .run(frame.data, frame.width, frame.height, slot)?;
+            }
+            self.embed_preprocessed(&input, step, &mut out)?;
+            features.extend(out.chunks_exact(dim).take(chunk.len()).map(<[f32]>::to_vec));
+        }
+        Ok(features)
+    }
+
+    /// The feature vector of an image file (PNG or JPEG).
+    pub fn embed_path(&mut self, path: &Path) -> Result<Vec<f32>> {
+        let image = RgbImage::open(path)?;
+        self.embed_rgb(&image.data, image.width, image.height)
+    }
+
+    /// Only the model call: `batch` already preprocessed images in `input` (NCHW) → `batch × dim` floats in `out`.
+    pub fn embed_preprocessed(
+        &mut self,
+        input: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<()> {
+        run_model(
+            &mut self.session,
+            &self.run_options,
+            &self.spec,
+            input,
+            batch,
+            out,
+        )
+    }
+}
+
+fn check_model_file(spec: &ModelSpec, path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(meta) if meta.is_file() && meta.len() > 0 => Ok(()),
+        Ok(meta) if meta.is_file() => Err(VisionError::ModelLoad {
+            model: spec.name.clone(),
+            path: path.to_owned(),
+            message: "the file is empty".to_owned(),
+        }),
+        Ok(_) => Err(VisionError::ModelLoad {
+            model: spec.name.clone(),
+            path: path.to_owned(),
+            message: "not a regular file".to_owned(),
+        }),
+        Err(_) => Err(VisionError::ModelMissing {
+            model: spec.name.clone(),
+            path: path.to_owned(),
+        }),
+    }
+}
+
+fn build_session(
+    environment: &ort::environment::Environment,
+    options: &EmbedderOptions,
+) -> std::result::Result<ort::session::builder::SessionBuilder, String> {
+    let level = match options.optimization {
+        Optimization::Disable => GraphOptimizationLevel::Disable,
+        Optimization::Basic => GraphOptimizationLevel::Level1,
+        Optimization::Extended => GraphOptimizationLevel::Level2,
+        Optimization::All => GraphOptimizationLevel::All,
+    };
+    let text = |e: ort::Error<ort::session::builder::SessionBuilder>| e.to_string();
+    let builder = Session::builder(environment).map_err(|e| e.to_string())?;
+    let builder = builder.with_optimization_level(level).map_err(text)?;
+    let builder = builder
+        .with_intra_threads(options.threads.max(1))
+        .map_err(text)?;
+    let builder = builder.with_inter_threads(1).map_err(text)?;
+    let builder = builder.with_parallel_execution(false).map_err(text)?;
+    let builder = builder
+        .with_memory_pattern(options.memory_pattern)
+        .map_err(text)?;
+    builder
+        .with_intra_op_spinning(options.spinning)
+        .map_err(text)
+}
+
+/// The batch dimension of a graph's image input.
+struct BatchDim {
+    /// Its size, when fixed.
+    fixed: Option<usize>,
+    /// Its symbolic name, when dynamic and named.
+    symbol: Option<String>,
+}
+
+/// Compares the graph's input and selected output with the spec; returns what the batch dimension is.
+fn check_signature(spec: &ModelSpec, session: &Session) -> Result<BatchDim> {
+    let mismatch = |message: String| VisionError::ModelMismatch {
+        model: spec.name.clone(),
+        message,
+    };
+    let names = |outlets: &[ort::value::Outlet]| {
+        outlets
+            .iter()
+            .map(|o| format!("`{}`", o.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let input = session
+        .inputs()
+        .iter()
+        .find(|o| o.name() == spec.input)
+        .ok_or_else(|| {
+            mismatch(format!(
+                "the graph has no input `{}`; its inputs are {} (set `input` in the model config)",
+                spec.input,
+                names(session.inputs())
+            ))
+        })?;
+    let size = i64::from(spec.input_size);
+    let (input_shape, symbols) = float_tensor_shape(input.dtype())
+        .ok_or_else(|| mismatch(format!("input `{}` is not a float32 tensor", spec.input)))?;
+    let fits = |dim: i64, want: i64| dim < 0 || dim == want;
+    if input_shape.len() != 4
+        || !fits(input_shape[1], 3)
+        || !fits(input_shape[2], size)
+        || !fits(input_shape[3], size)
+    {
+        return Err(mismatch(format!(
+            "input `{}` has shape {input_shape:?}; the spec needs [B, 3, {size}, {size}] (NCHW, RGB)",
+            spec.input
+        )));
+    }
+    let output_name = spec.selected_output();
+    let output = session
+        .outputs()
+        .iter()
+        .find(|o| o.name() == output_name)
+        .ok_or_else(|| {
+            mismatch(format!(
+                "the graph has no output `{output_name}`; its outputs are {}",
+                names(session.outputs())
+            ))
+        })?;
+    let (output_shape, _) = float_tensor_shape(output.dtype())
+        .ok_or_else(|| mismatch(format!("output `{output_name}` is not a float32 tensor")))?;
+    let rank = if spec.feature.uses_tokens() { 3 } else { 2 };
+    if output_shape.len() != rank {
+        return Err(mismatch(format!(
+            "output `{output_name}` has shape {output_shape:?}, but feature `{}` needs {}",
+            spec.feature,
+            if rank == 2 { "[B, D]" } else { "[B, T, D]" }
+        )));
+    }
+    if let Some(&d) = output_shape.last().filter(|d| **d >= 0) {
+        if d as usize != spec.dim {
+            return Err(mismatch(format!(
+                "output `{output_name}` has {d} values per feature, the spec says dim = {}",
+                spec.dim
+            )));
+        }
+    }
+    Ok(BatchDim {
+        fixed: usize::try_from(input_shape[0]).ok(),
+        symbol: symbols.into_iter().next().filter(|s| !s.is_empty()),
+    })
+}
+
+/// Shape and dimension names of a float32 tensor type.
+fn float_tensor_shape(dtype: &ValueType) -> Option<(Vec<i64>, Vec<String>)> {
+    match dtype {
+        ValueType::Tensor {
+            ty: TensorElementType::Float32,
+            shape,
+            dimension_symbols,
+        } => Some((
+            shape.to_vec(),
+            dimension_symbols.iter().map(|s| s.to_string()).collect(),
+        )),
+        _ => None,
+    }
+}
+
+fn run_model(
+    session: &mut Session,
+    run_options: &RunOptions<HasSelectedOutputs>,
+    spec: &ModelSpec,
+    input: &[f32],
+    batch: usize,
+    out: &mut [f32],
+) -> Result<()> {
+    let fail = |message: String| VisionError::Inference {
+        model: spec.name.clone(),
+        message,
+    };
+    let size = spec.input_size as usize;
+    if batch == 0 || input.len() != batch * 3 * size * size || out.len() != batch * spec.dim {
+        return Err(fail(format!(
+            "buffer sizes do not match batch {batch}: input {} floats (want {}), output {} (want {})",
+            input.len(),
+            batch * 3 * size * size,
+            out.len(),
+            batch * spec.dim
+        )));
+    }
+    let tensor = TensorRef::from_array_view(([batch, 3, size, size], input))
+        .map_err(|e| fail(e.to_string()))?;
+    let outputs = session
+        .run_with_options(ort::inputs![spec.input.as_str() => tensor], run_options)
+        .map_err(|e| fail(e.to_string()))?;
+    let name = spec.selected_output();
+    let value = outputs
+        .get(name)
+        .ok_or_else(|| fail(format!("the run returned no output `{name}`")))?;
+    let (shape, data) = value
+        .try_extract_tensor::<f32>()
+        .map_err(|e| fail(format!("output `{name}`: {e}")))?;
+    select_features(spec.feature, shape, data, batch, spec.dim, out)
+        .map_err(|m| fail(format!("output `{name}`: {m}")))
+}
+
+/// Copies the chosen feature of each batch item from a model output into `out` (`batch × dim`).
+pub fn select_features(
+    feature: FeatureSelect,
+    shape: &[i64],
+    data: &[f32],
+    batch: usize,
+    dim: usize,
+    out: &mut [f32],
+) -> std::result::Result<(), String> {
+    let dims: Vec<usize> = shape
+        .iter()
+        .map(|&d| usize::try_from(d).unwrap_or(0))
+        .collect();
+    if dims.iter().product::<usize>() != data.len() {
+        return Err(format!(
+            "shape {shape:?} does not match its {} values",
+            data.len()
+        ));
+    }
+    if out.len() != batch * dim {
+        return Err(format!(
+            "output buffer holds {} floats, want {}",
+            out.len(),
+            batch * dim
+        ));
+    }
+    match (feature, dims.as_slice()) {
+        (FeatureSelect::Cls, &[b, d]) if b == batch && d == dim => {
+            out.copy_from_slice(data);
+            Ok(())
+        }
+        (FeatureSelect::MeanPatch, &[b, t, d]) if b == batch && d == dim && t >= 2 => {
+            for (tokens, feat) in data.chunks_exact(t * d).zip(out.chunks_exact_mut(d)) {
+                // f64 sums: 256 patch tokens of magnitude ~10 lose digits in f32.
+                let mut sum = vec![0.0f64; d];
+                for token in tokens.chunks_exact(d).skip(1) {
+                    for (s, v) in sum.iter_mut().zip(token) {
+                        *s += f64::from(*v);
+                    }
+                }
+                for (f, s) in feat.iter_mut().zip(&sum) {
+                    *f = (*s / (t - 1) as f64) as f32;
+                }
+            }
+            Ok(())
+        }
+        (FeatureSelect::Token(n), &[b, t, d]) if b == batch && d == dim && n < t => {
+            for (tokens, feat) in data.chunks_exact(t * d).zip(out.chunks_exact_mut(d)) {
+                feat.copy_from_slice(&tokens[n * d..(n + 1) * d]);
+            }
+            Ok(())
+        }
+        _ => Err(format!(
+            "shape {shape:?} does not fit feature `{feature}` with batch {batch} and dim {dim} \
+             (`cls` needs [B, dim], `mean-patch` [B, T ≥ 2, dim], `token:N` [B, T > N, dim])"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedder_can_move_to_another_thread() {
+        fn assert_send<T: Send>() {}
+        assert_send::<Embedder>();
+    }
+
+    #[test]
+    fn cls_copies_the_output() {
+        let data = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let mut out = [0.0; 6];
+        select_features(FeatureSelect::Cls, &[2, 3], &data, 2, 3, &mut out).unwrap();
+        assert_eq!(out, data);
+    }
+
+    #[test]
+    fn mean_patch_skips_token_zero() {
+        // batch 2, 3 tokens, dim 2
+        let data = [
+            100.0, 100.0, 1.0, 2.0, 3.0, 4.0, -7.0, -7.0, 0.0, 1.0, 2.0, 5.0,
+        ];
+        let mut out = [0.0; 4];
+        select_features(FeatureSelect::MeanPatch, &[2, 3, 2], &data, 2, 2, &mut out).unwrap();
+        assert_eq!(out, [2.0, 3.0, 1.0, 3.0]);
+    }
+
+    #[test]
+    fn token_n_picks_one_token() {
+        let data = [0.0, 0.5, 1.0, 1.5, 2.0, 2.5];
+        let mut out = [0.0; 2];
+        select_features(FeatureSelect::Token(2), &[1, 3, 2], &data, 1, 2, &mut out).unwrap();
+        assert_eq!(out, [2.0, 2.5]);
+        assert!(
+            select_features(FeatureSelect::Token(3), &[1, 3, 2], &data, 1, 2, &mut out).is_err()
+        );
+    }
+
+    #[test]
+    fn wrong_shapes_are_errors() {
+        let data = [0.0; 6];
+        let mut out = [0.0; 6];
+        let err =
+            select_features(FeatureSelect::Cls, &[1, 6], &data, 1, 3, &mut out[..3]).unwrap_err();
+        assert!(err.contains("dim 3"), "{err}");
+        assert!(
+            select_features(FeatureSelect::Cls, &[1, 2, 3], &data, 1, 3, &mut out[..3]).is_err()
+        );
+        assert!(select_features(FeatureSelect::MeanPatch, &[1, 6], &data, 1, 6, &mut out).is_err());
+        assert!(select_features(FeatureSelect::Cls, &[1, 5], &data, 1, 5, &mut out[..5]).is_err());
+    }
+
+    #[test]
+    fn missing_model_file_names_the_fetch_script() {
+        let spec = ModelSpec {
+            path: PathBuf::from("/nonexistent/whatisthis/model.onnx"),
+            ..ModelSpec::dinov2_s14()
+        };
+        let err = Embedder::load(spec, &EmbedderOptions::default())
+            .err()
+            .map(|e| e.to_string());
+        let err = err.unwrap_or_default();
+        assert!(
+            err.contains("scripts/fetch-models") && err.contains("/nonexistent"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn missing_runtime_library_names_the_fetch_script() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = dir.path().join("m.onnx");
+        std::fs::write(&model, b"not a model").unwrap();
+        let spec = ModelSpec {
+            path: model,
+            ..ModelSpec::dinov2_s14()
+        };
+        let options = EmbedderOptions {
+            runtime_library: Some(dir.path().join("libonnxruntime.so.1.32.0")),
+            ..EmbedderOptions::default()
+        };
+        // Another test in this process may already have loaded the real library; then the model is what fails.
+        match Embedder::load(spec, &options) {
+            Err(VisionError::RuntimeMissing { path }) => assert!(path.starts_with(dir.path())),
+            Err(VisionError::ModelLoad { .. }) => {}
+            Err(other) => panic!("unexpected error: {other}"),
+            Ok(_) => panic!("a text file loaded as a model"),
+        }
+    }
+
+    #[test]
+    fn unreadable_images_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("broken.png");
+        std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+        for path in [bad, dir.path().join("absent.jpg")] {
+            let err = RgbImage::open(&path).unwrap_err();
+            assert!(
+                matches!(&err, VisionError::ImageRead { path: p, .. } if *p == path),
+                "{err}"
+            );
+            assert!(err.to_string().contains(&*path.to_string_lossy()));
+        }
+    }
+
+    #[test]
+    fn decoded_images_are_rgb() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("grey.png");
+        image::GrayImage::from_pixel(5, 4, image::Luma([77]))
+            .save(&path)
+            .unwrap();
+        let img = RgbImage::open(&path).unwrap();
+        assert_eq!((img.width, img.height, img.data.len()), (5, 4, 60));
+        assert!(img.data.iter().all(|&v| v == 77));
+    }
+}

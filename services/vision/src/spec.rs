@@ -1,0 +1,556 @@
+//! What a vision model is, as data: file, tensor names, preprocessing and which output becomes the feature.
+//!
+//! Two specs are built in (the backbones `scripts/fetch-models` produces); a TOML file with `[[model]]` tables adds
+//! models or replaces built-ins of the same name, so a user's own ONNX export needs config only.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use serde::Deserialize;
+
+use crate::error::{Result, VisionError};
+
+/// Name of the model used when none is asked for: the paper's kind of backbone (a DINO-family ViT-S, 384-d).
+pub const DEFAULT_MODEL: &str = "dinov2-s14";
+
+/// ImageNet channel means, RGB order.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations, RGB order.
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// How a frame of any size becomes the model's square input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResizePolicy {
+    /// Scale so the short side is `short_side` (default: the input size), then cut the centre square — the paper's.
+    #[default]
+    ShortSideCrop,
+    /// Scale width and height independently to the input size (distorts the aspect ratio, keeps everything).
+    Stretch,
+}
+
+/// Interpolation filter of the resize. All are convolutions whose support widens when shrinking (antialiased, as
+/// PIL's resize does), so a 640×480 frame is averaged, not point-sampled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResizeFilter {
+    /// Triangle filter (PIL `BILINEAR`, torchvision's default with antialiasing).
+    #[default]
+    Bilinear,
+    /// Catmull-Rom cubic (PIL `BICUBIC`).
+    Bicubic,
+    /// Lanczos with 3 lobes (PIL `LANCZOS`).
+    Lanczos3,
+}
+
+/// Which part of the selected output tensor becomes the feature vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(try_from = "String")]
+pub enum FeatureSelect {
+    /// The output as it is, shaped `[B, D]` (a CLS token or pooled feature the graph already selected).
+    #[default]
+    Cls,
+    /// Mean over tokens `1..T` of a `[B, T, D]` output (all patch tokens, token 0 being CLS).
+    MeanPatch,
+    /// Token `N` of a `[B, T, D]` output.
+    Token(usize),
+}
+
+impl FeatureSelect {
+    /// Whether this selection reads a `[B, T, D]` token tensor rather than a `[B, D]` one.
+    pub fn uses_tokens(self) -> bool {
+        !matches!(self, FeatureSelect::Cls)
+    }
+}
+
+impl FromStr for FeatureSelect {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim() {
+            "cls" => Ok(FeatureSelect::Cls),
+            "mean-patch" => Ok(FeatureSelect::MeanPatch),
+            other => match other.strip_prefix("token:") {
+                Some(n) => n.parse().map(FeatureSelect::Token).map_err(|_| {
+                    format!(
+                        "`{other}`: the token index after `token:` must be a non-negative integer"
+                    )
+                }),
+                None => Err(format!(
+                    "unknown feature `{other}`; expected `cls`, `mean-patch` or `token:N`"
+                )),
+            },
+        }
+    }
+}
+
+impl TryFrom<String> for FeatureSelect {
+    type Error = String;
+
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
+impl fmt::Display for FeatureSelect {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FeatureSelect::Cls => f.write_str("cls"),
+            FeatureSelect::MeanPatch => f.write_str("mean-patch"),
+            FeatureSelect::Token(n) => write!(f, "token:{n}"),
+        }
+    }
+}
+
+fn default_input() -> String {
+    "input_image".to_owned()
+}
+
+fn default_input_size() -> u32 {
+    224
+}
+
+fn default_scale() -> f32 {
+    1.0 / 255.0
+}
+
+/// One vision model: where its ONNX file is, how frames are prepared for it and what its feature is.
+///
+/// In TOML (a `[[model]]` table), fields with defaults may be left out:
+/// ```toml
+/// [[model]]
+/// name = "dino-vits16"
+/// path = "/opt/models/dino_vits16.onnx"   # relative paths are resolved against the cache's models/ folder
+/// input = "input_image"                   # default
+/// input_size = 224                        # default
+/// resize = "short-side-crop"              # default; or "stretch"
+/// filter = "bilinear"                     # default; or "bicubic", "lanczos3"
+/// mean = [0.485, 0.456, 0.406]
+/// std = [0.229, 0.224, 0.225]
+/// output = "cls"
+/// feature = "cls"                         # default; or "mean-patch", "token:N" (with tokens_output)
+/// dim = 384
+/// ```
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Name used to select the model (`--model NAME`); travels with every feature vector.
+    pub name: String,
+    /// The ONNX file; a relative path is taken relative to [`shared::paths::models_dir`].
+    pub path: PathBuf,
+    /// Name of the graph's image input, shaped `[B, 3, input_size, input_size]`, float32, RGB, NCHW.
+    #[serde(default = "default_input")]
+    pub input: String,
+    /// Side of the square input in pixels.
+    #[serde(default = "default_input_size")]
+    pub input_size: u32,
+    /// How a frame of another size or aspect becomes the square input.
+    #[serde(default)]
+    pub resize: ResizePolicy,
+    /// With [`ResizePolicy::ShortSideCrop`]: the short side after scaling, before the centre crop (e.g. 256 for
+    /// the classic ImageNet "resize 256, crop 224"). Default: `input_size`, the paper's.
+    #[serde(default)]
+    pub short_side: Option<u32>,
+    /// Interpolation filter of the resize.
+    #[serde(default)]
+    pub filter: ResizeFilter,
+    /// Factor applied to the 0–255 pixel values before the mean is subtracted (default 1/255).
+    #[serde(default = "default_scale")]
+    pub scale: f32,
+    /// Per-channel mean subtracted after scaling, RGB order.
+    pub mean: [f32; 3],
+    /// Per-channel standard deviation divided by after the mean, RGB order.
+    pub std: [f32; 3],
+    /// Name of the output read for [`FeatureSelect::Cls`], shaped `[B, dim]`.
+    pub output: String,
+    /// Name of a `[B, T, dim]` token output read for `mean-patch` and `token:N` (default: `output`).
+    #[serde(default)]
+    pub tokens_output: Option<String>,
+    /// Which part of the output is the feature.
+    #[serde(default)]
+    pub feature: FeatureSelect,
+    /// Length of the feature vector; a model whose output differs is refused at load.
+    pub dim: usize,
+}
+
+impl ModelSpec {
+    /// DINOv2 ViT-S/14 backbone (384-d CLS after the final LayerNorm; `tokens` [B,257,384] for patch features).
+    pub fn dinov2_s14() -> Self {
+        ModelSpec {
+            name: "dinov2-s14".to_owned(),
+            path: PathBuf::from("dinov2-s14.onnx"),
+            input: default_input(),
+            input_size: 224,
+            resize: ResizePolicy::ShortSideCrop,
+            short_side: None,
+            filter: ResizeFilter::Bilinear,
+            scale: default_scale(),
+            mean: IMAGENET_MEAN,
+            std: IMAGENET_STD,
+            output: "cls".to_owned(),
+            tokens_output: Some("tokens".to_owned()),
+            feature: FeatureSelect::Cls,
+            dim: 384,
+        }
+    }
+
+    /// EfficientNet-Lite0 (1280-d global average pool after the head); normalised `(x/255 - 0.5) / 0.5`.
+    pub fn efficientnet_lite0() -> Self {
+        ModelSpec {
+            name: "efficientnet-lite0".to_owned(),
+            path: PathBuf::from("efficientnet-lite0.onnx"),
+            input: default_input(),
+            input_size: 224,
+            resize: ResizePolicy::ShortSideCrop,
+            short_side: None,
+            filter: ResizeFilter::Bilinear,
+            scale: default_scale(),
+            mean: [0.5; 3],
+            std: [0.5; 3],
+            output: "features".to_owned(),
+            tokens_output: None,
+            feature: FeatureSelect::Cls,
+            dim: 1280,
+        }
+    }
+
+    /// The same model with another feature selection (`--feature`).
+    pub fn with_feature(mut self, feature: FeatureSelect) -> Self {
+        self.feature = feature;
+        self
+    }
+
+    /// The ONNX file this spec names, with a relative path resolved against the cache's models folder.
+    pub fn resolved_path(&self) -> PathBuf {
+        if self.path.is_absolute() {
+            self.path.clone()
+        } else {
+            shared::paths::models_dir().join(&self.path)
+        }
+    }
+
+    /// Name of the output tensor that the current feature selection reads.
+    pub fn selected_output(&self) -> &str {
+        match (&self.tokens_output, self.feature.uses_tokens()) {
+            (Some(tokens), true) => tokens,
+            _ => &self.output,
+        }
+    }
+
+    /// The short side after scaling, before the centre crop.
+    pub fn effective_short_side(&self) -> u32 {
+        self.short_side.unwrap_or(self.input_size)
+    }
+
+    /// Checks the spec on its own, before any file is opened.
+    pub fn validate(&self) -> Result<()> {
+        let fail = |message: String| {
+            Err(VisionError::InvalidSpec {
+                model: self.name.clone(),
+                message,
+            })
+        };
+        if self.name.trim().is_empty() {
+            return fail("`name` is empty".to_owned());
+        }
+        if self.path.as_os_str().is_empty() {
+            return fail("`path` is empty".to_owned());
+        }
+        if self.input.is_empty() || self.output.is_empty() {
+            return fail("`input` and `output` tensor names must not be empty".to_owned());
+        }
+        if !(1..=4096).contains(&self.input_size) {
+            return fail(format!(
+                "`input_size` {} is outside 1..=4096",
+                self.input_size
+            ));
+        }
+        if let Some(short) = self.short_side {
+            if self.resize == ResizePolicy::Stretch {
+                return fail(
+                    "`short_side` only applies to resize = \"short-side-crop\"".to_owned(),
+                );
+            }
+            if short < self.input_size {
+                return fail(format!(
+                    "`short_side` {short} is smaller than `input_size` {}; the centre crop would not fit",
+                    self.input_size
+                ));
+            }
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return fail(format!("`scale` {} must be a positive number", self.scale));
+        }
+        if self.mean.iter().any(|m| !m.is_finite()) {
+            return fail(format!("`mean` {:?} must be finite", self.mean));
+        }
+        if self.std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return fail(format!("`std` {:?} must be positive numbers", self.std));
+        }
+        if self.dim == 0 {
+            return fail("`dim` must be at least 1".to_owned());
+        }
+        if matches!(&self.tokens_output, Some(t) if t.is_empty()) {
+            return fail("`tokens_output` is empty".to_owned());
+        }
+        Ok(())
+    }
+}
+
+/// The set of models that can be selected by name: the built-ins plus any loaded from TOML.
+#[derive(Debug, Clone)]
+pub struct ModelRegistry {
+    specs: Vec<ModelSpec>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RegistryFile {
+    #[serde(default)]
+    model: Vec<ModelSpec>,
+}
+
+impl Default for ModelRegistry {
+    fn default() -> Self {
+        Self::builtin()
+    }
+}
+
+impl ModelRegistry {
+    /// The models `scripts/fetch-models` provides.
+    pub fn builtin() -> Self {
+        ModelRegistry {
+            specs: vec![ModelSpec::dinov2_s14(), ModelSpec::efficientnet_lite0()],
+        }
+    }
+
+    /// The built-ins, with the `[[model]]` tables of a TOML file added or replacing those of the same name.
+    pub fn with_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| VisionError::Config {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        let mut registry = Self::builtin();
+        let added = registry
+            .add_toml(&text)
+            .map_err(|message| VisionError::Config {
+                path: path.to_owned(),
+                message,
+            })?;
+        if added.is_empty() {
+            return Err(VisionError::Config {
+                path: path.to_owned(),
+                message: "no `[[model]]` table in the file".to_owned(),
+            });
+        }
+        Ok(registry)
+    }
+
+    /// Adds the `[[model]]` tables of a TOML text; returns their names in file order. Specs are validated.
+    pub fn add_toml(&mut self, text: &str) -> Result<Vec<String>, String> {
+        let file: RegistryFile = toml::from_str(text).map_err(|e| e.to_string())?;
+        let mut names = Vec::with_capacity(file.model.len());
+        for spec in file.model {
+            spec.validate().map_err(|e| e.to_string())?;
+            if names.contains(&spec.name) {
+                return Err(format!("model `{}` is defined twice", spec.name));
+            }
+            names.push(spec.name.clone());
+            self.insert(spec);
+        }
+        Ok(names)
+    }
+
+    /// Adds a spec, replacing one with the same name.
+    pub fn insert(&mut self, spec: ModelSpec) {
+        match self.specs.iter_mut().find(|s| s.name == spec.name) {
+            Some(slot) => *slot = spec,
+            None => self.specs.push(spec),
+        }
+    }
+
+    /// The spec called `name`.
+    pub fn get(&self, name: &str) -> Result<&ModelSpec> {
+        self.specs
+            .iter()
+            .find(|s| s.name == name)
+            .ok_or_else(|| VisionError::UnknownModel {
+                name: name.to_owned(),
+                known: self.names().join(", "),
+            })
+    }
+
+    /// Names of all known models.
+    pub fn names(&self) -> Vec<&str> {
+        self.specs.iter().map(|s| s.name.as_str()).collect()
+    }
+
+    /// All known specs.
+    pub fn specs(&self) -> &[ModelSpec] {
+        &self.specs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_are_valid() {
+        for spec in ModelRegistry::builtin().specs() {
+            spec.validate().unwrap();
+        }
+        assert_eq!(
+            ModelRegistry::builtin().get(DEFAULT_MODEL).unwrap().dim,
+            384
+        );
+    }
+
+    #[test]
+    fn feature_select_parses_and_prints() {
+        for (text, want) in [
+            ("cls", FeatureSelect::Cls),
+            ("mean-patch", FeatureSelect::MeanPatch),
+            ("token:0", FeatureSelect::Token(0)),
+            ("token:12", FeatureSelect::Token(12)),
+        ] {
+            let got: FeatureSelect = text.parse().unwrap();
+            assert_eq!(got, want);
+            assert_eq!(got.to_string(), text);
+        }
+        assert!("token:-1".parse::<FeatureSelect>().is_err());
+        assert!("avg"
+            .parse::<FeatureSelect>()
+            .unwrap_err()
+            .contains("mean-patch"));
+    }
+
+    #[test]
+    fn selected_output_follows_feature() {
+        let spec = ModelSpec::dinov2_s14();
+        assert_eq!(spec.selected_output(), "cls");
+        assert_eq!(
+            spec.clone()
+                .with_feature(FeatureSelect::MeanPatch)
+                .selected_output(),
+            "tokens"
+        );
+        let lite = ModelSpec::efficientnet_lite0().with_feature(FeatureSelect::Token(0));
+        assert_eq!(lite.selected_output(), "features");
+    }
+
+    #[test]
+    fn toml_adds_and_replaces_models() {
+        let mut registry = ModelRegistry::builtin();
+        let names = registry
+            .add_toml(
+                r#"
+                [[model]]
+                name = "dino-vits16"
+                path = "/opt/dino.onnx"
+                mean = [0.485, 0.456, 0.406]
+                std = [0.229, 0.224, 0.225]
+                output = "last_hidden_state"
+                feature = "token:0"
+                short_side = 256
+                filter = "bicubic"
+                dim = 384
+
+                [[model]]
+                name = "efficientnet-lite0"
+                path = "elsewhere.onnx"
+                mean = [0.5, 0.5, 0.5]
+                std = [0.5, 0.5, 0.5]
+                output = "features"
+                dim = 1280
+                "#,
+            )
+            .unwrap();
+        assert_eq!(names, ["dino-vits16", "efficientnet-lite0"]);
+        let dino = registry.get("dino-vits16").unwrap();
+        assert_eq!(dino.input, "input_image");
+        assert_eq!(dino.input_size, 224);
+        assert_eq!(dino.effective_short_side(), 256);
+        assert_eq!(dino.feature, FeatureSelect::Token(0));
+        assert_eq!(dino.filter, ResizeFilter::Bicubic);
+        assert_eq!(dino.resolved_path(), PathBuf::from("/opt/dino.onnx"));
+        let lite = registry.get("efficientnet-lite0").unwrap();
+        assert_eq!(
+            lite.resolved_path(),
+            shared::paths::models_dir().join("elsewhere.onnx")
+        );
+        assert_eq!(registry.names().len(), 3);
+    }
+
+    #[test]
+    fn config_file_repeats_the_builtins() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/models.toml");
+        let from_file = ModelRegistry::with_file(&path).unwrap();
+        assert_eq!(from_file.specs(), ModelRegistry::builtin().specs());
+    }
+
+    #[test]
+    fn toml_errors_are_reported() {
+        let mut registry = ModelRegistry::builtin();
+        let unknown_field = registry
+            .add_toml("[[model]]\nname='a'\npath='a.onnx'\nmean=[0,0,0]\nstd=[1,1,1]\noutput='o'\ndim=3\nsize=2\n")
+            .unwrap_err();
+        assert!(unknown_field.contains("size"), "{unknown_field}");
+        let bad_feature = registry
+            .add_toml("[[model]]\nname='a'\npath='a.onnx'\nmean=[0,0,0]\nstd=[1,1,1]\noutput='o'\ndim=3\nfeature='max'\n")
+            .unwrap_err();
+        assert!(bad_feature.contains("max"), "{bad_feature}");
+        let zero_std = registry
+            .add_toml("[[model]]\nname='a'\npath='a.onnx'\nmean=[0,0,0]\nstd=[1,0,1]\noutput='o'\ndim=3\n")
+            .unwrap_err();
+        assert!(zero_std.contains("std"), "{zero_std}");
+        let err = registry.get("nope").unwrap_err().to_string();
+        assert!(
+            err.contains("dinov2-s14") && err.contains("efficientnet-lite0"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn validation_rejects_inconsistent_specs() {
+        let base = ModelSpec::dinov2_s14();
+        let cases = [
+            ModelSpec {
+                dim: 0,
+                ..base.clone()
+            },
+            ModelSpec {
+                input_size: 0,
+                ..base.clone()
+            },
+            ModelSpec {
+                short_side: Some(200),
+                ..base.clone()
+            },
+            ModelSpec {
+                resize: ResizePolicy::Stretch,
+                short_side: Some(256),
+                ..base.clone()
+            },
+            ModelSpec {
+                scale: 0.0,
+                ..base.clone()
+            },
+            ModelSpec {
+                mean: [f32::NAN, 0.0, 0.0],
+                ..base.clone()
+            },
+            ModelSpec {
+                name: " ".into(),
+                ..base.clone()
+            },
+        ];
+        for spec in cases {
+            assert!(
+                matches!(spec.validate(), Err(VisionError::InvalidSpec { .. })),
+                "{spec:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,330 @@
+//! Tests against the real models, runtime and photos that `scripts/fetch-models` puts into the cache directory.
+//! They fail (never skip) when those files are missing, saying which script to run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use vision::{
+    Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, ModelSpec, RgbFrame, RgbImage,
+    VisionError, FETCH_SCRIPT,
+};
+
+const MODELS: [&str; 2] = ["dinov2-s14", "efficientnet-lite0"];
+
+fn require(path: PathBuf) -> PathBuf {
+    assert!(
+        path.exists(),
+        "{} is missing — run `{FETCH_SCRIPT}` first",
+        path.display()
+    );
+    path
+}
+
+fn photo(name: &str) -> RgbImage {
+    let path = require(shared::paths::images_dir().join("skimage").join(name));
+    RgbImage::open(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn spec(name: &str) -> ModelSpec {
+    ModelRegistry::builtin()
+        .get(name)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .clone()
+}
+
+fn load(spec: ModelSpec) -> Embedder {
+    Embedder::load(spec, &EmbedderOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn write_f32(path: &Path, values: &[f32]) {
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(path, bytes).unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
+}
+
+fn read_f32(path: &Path) -> Vec<f32> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// Python onnxruntime's output `output` of `model` for the raw NCHW tensor `input` (batch 1).
+fn python_reference(model: &Path, output: &str, input: &[f32], size: u32) -> Vec<f32> {
+    let python = require(shared::paths::cache_dir().join("venv/bin/python"));
+    let script = repo_root().join("scripts/models/reference_embed.py");
+    assert!(
+        script.is_file(),
+        "{} is missing from the checkout",
+        script.display()
+    );
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+    let (in_path, out_path) = (dir.path().join("in.f32"), dir.path().join("out.f32"));
+    write_f32(&in_path, input);
+    let result = Command::new(&python)
+        .arg(&script)
+        .arg("--model")
+        .arg(model)
+        .args(["--output", output, "--shape", &format!("1,3,{size},{size}")])
+        .arg("--input")
+        .arg(&in_path)
+        .arg("--out")
+        .arg(&out_path)
+        .output()
+        .unwrap_or_else(|e| panic!("running {}: {e}", python.display()));
+    assert!(
+        result.status.success(),
+        "reference_embed.py failed: {}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+    read_f32(&out_path)
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(*y))
+        .sum();
+    let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    dot / (norm(a) * norm(b))
+}
+
+/// The Rust feature of a real photo equals Python onnxruntime's on the same preprocessed tensor within 1e-4.
+fn matches_python(model: &str, feature: FeatureSelect) {
+    let spec = spec(model).with_feature(feature);
+    let output = spec.selected_output().to_owned();
+    let mut embedder = load(spec);
+    let image = photo("chelsea.png");
+    let mut input = vec![0.0; embedder.input_len()];
+    embedder
+        .preprocess(image.frame(), &mut input)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut rust = vec![0.0; embedder.dim()];
+    embedder
+        .embed_preprocessed(&input, 1, &mut rust)
+        .unwrap_or_else(|e| panic!("{e}"));
+
+    let raw = python_reference(
+        &embedder.spec().resolved_path(),
+        &output,
+        &input,
+        embedder.spec().input_size,
+    );
+    let dim = embedder.dim();
+    let python = match feature {
+        FeatureSelect::Cls => raw,
+        FeatureSelect::MeanPatch => {
+            let tokens = raw.len() / dim;
+            (0..dim)
+                .map(|d| {
+                    (1..tokens)
+                        .map(|t| f64::from(raw[t * dim + d]))
+                        .sum::<f64>()
+                        / (tokens - 1) as f64
+                })
+                .map(|v| v as f32)
+                .collect()
+        }
+        FeatureSelect::Token(n) => raw[n * dim..(n + 1) * dim].to_vec(),
+    };
+    let diff = max_abs_diff(&rust, &python);
+    let scale = python.iter().map(|v| v.abs()).fold(0.0, f32::max);
+    eprintln!("{model} {feature}: max |rust - python| = {diff:.3e} (max |value| {scale:.2})");
+    assert!(
+        diff <= 1e-4,
+        "{model} {feature}: max abs diff {diff} > 1e-4"
+    );
+
+    // The one-call path (preprocess + model) gives the very same numbers.
+    let direct = embedder
+        .embed_rgb(&image.data, image.width, image.height)
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(direct, rust);
+}
+
+#[test]
+fn dinov2_cls_matches_python_onnxruntime() {
+    matches_python("dinov2-s14", FeatureSelect::Cls);
+}
+
+#[test]
+fn dinov2_mean_patch_matches_python_onnxruntime() {
+    matches_python("dinov2-s14", FeatureSelect::MeanPatch);
+}
+
+#[test]
+fn efficientnet_lite0_matches_python_onnxruntime() {
+    matches_python("efficientnet-lite0", FeatureSelect::Cls);
+}
+
+/// The same scene seen from two sides is closer than any two different scenes.
+#[test]
+fn two_views_of_a_scene_are_closer_than_different_scenes() {
+    let names = [
+        "motorcycle_left.png",
+        "motorcycle_right.png",
+        "astronaut.png",
+        "chelsea.png",
+        "coffee.png",
+        "rocket.jpg",
+    ];
+    let photos: Vec<RgbImage> = names.iter().map(|n| photo(n)).collect();
+    for model in MODELS {
+        let mut embedder = load(spec(model));
+        let features: Vec<Vec<f32>> = photos
+            .iter()
+            .map(|p| {
+                embedder
+                    .embed_rgb(&p.data, p.width, p.height)
+                    .unwrap_or_else(|e| panic!("{e}"))
+            })
+            .collect();
+        let same = cosine(&features[0], &features[1]);
+        let mut worst = (f64::MIN, "");
+        for (i, other) in names.iter().enumerate().skip(2) {
+            for view in &features[..2] {
+                let c = cosine(view, &features[i]);
+                if c > worst.0 {
+                    worst = (c, other);
+                }
+            }
+        }
+        eprintln!(
+            "{model}: cos(left, right) = {same:.3}; highest to another scene = {:.3} ({})",
+            worst.0, worst.1
+        );
+        assert!(
+            same > worst.0,
+            "{model}: the two motorcycle views ({same:.3}) are not closer than {} ({:.3})",
+            worst.1,
+            worst.0
+        );
+    }
+}
+
+#[test]
+fn batch_gives_the_same_features_as_single_frames() {
+    let photos = [
+        photo("coffee.png"),
+        photo("rocket.jpg"),
+        photo("astronaut.png"),
+    ];
+    let frames: Vec<RgbFrame<'_>> = photos.iter().map(RgbImage::frame).collect();
+    let mut single = load(spec("efficientnet-lite0"));
+    let want: Vec<Vec<f32>> = frames
+        .iter()
+        .map(|f| {
+            single
+                .embed_rgb(f.data, f.width, f.height)
+                .unwrap_or_else(|e| panic!("{e}"))
+        })
+        .collect();
+    // Dynamic batch: one run of 3; fixed batch 2: a full chunk and a zero-padded one.
+    for batch in [None, Some(2)] {
+        let options = EmbedderOptions {
+            batch,
+            ..EmbedderOptions::default()
+        };
+        let mut embedder =
+            Embedder::load(spec("efficientnet-lite0"), &options).unwrap_or_else(|e| panic!("{e}"));
+        let got = embedder
+            .embed_batch(&frames)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(got.len(), 3);
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                max_abs_diff(g, w) < 1e-4,
+                "batch {batch:?}: {}",
+                max_abs_diff(g, w)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_wrong_dimension_is_refused_at_load() {
+    let wrong = ModelSpec {
+        dim: 512,
+        ..spec("dinov2-s14")
+    };
+    match Embedder::load(wrong, &EmbedderOptions::default()) {
+        Err(VisionError::ModelMismatch { message, .. }) => {
+            assert!(
+                message.contains("384") && message.contains("512"),
+                "{message}"
+            )
+        }
+        Err(other) => panic!("unexpected error: {other}"),
+        Ok(_) => panic!("a 384-d model loaded as 512-d"),
+    }
+}
+
+#[test]
+fn wrong_names_and_shapes_are_refused_at_load() {
+    let no_output = ModelSpec {
+        output: "pooled".into(),
+        ..spec("efficientnet-lite0")
+    };
+    let tokens_of_a_cnn = spec("efficientnet-lite0").with_feature(FeatureSelect::MeanPatch);
+    let no_input = ModelSpec {
+        input: "pixel_values".into(),
+        ..spec("efficientnet-lite0")
+    };
+    let wrong_size = ModelSpec {
+        input_size: 256,
+        ..spec("dinov2-s14")
+    };
+    for (bad, needle) in [
+        (no_output, "features"),
+        (tokens_of_a_cnn, "[B, T, D]"),
+        (no_input, "input_image"),
+        (wrong_size, "256"),
+    ] {
+        let name = format!("{bad:?}");
+        match Embedder::load(bad, &EmbedderOptions::default()) {
+            Err(VisionError::ModelMismatch { message, .. }) => {
+                assert!(message.contains(needle), "{message}")
+            }
+            Err(other) => panic!("{name}: unexpected error: {other}"),
+            Ok(_) => panic!("{name}: loaded"),
+        }
+    }
+}
+
+#[test]
+fn a_corrupt_model_file_is_a_clear_error() {
+    require(shared::paths::lib_dir().join(vision::runtime::RUNTIME_LIBRARY_FILE));
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+    let path = dir.path().join("truncated.onnx");
+    let original = std::fs::read(require(spec("efficientnet-lite0").resolved_path()))
+        .unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(&path, &original[..original.len() / 3]).unwrap_or_else(|e| panic!("{e}"));
+    let corrupt = ModelSpec {
+        path: path.clone(),
+        ..spec("efficientnet-lite0")
+    };
+    match Embedder::load(corrupt, &EmbedderOptions::default()) {
+        Err(e @ VisionError::ModelLoad { .. }) => {
+            let text = e.to_string();
+            assert!(
+                text.contains("truncated.onnx") && text.contains(FETCH_SCRIPT),
+                "{text}"
+            );
+        }
+        Err(other) => panic!("unexpected error: {other}"),
+        Ok(_) => panic!("a truncated model loaded"),
+    }
+}
