@@ -195,6 +195,17 @@ impl ModelSpec {
         }
     }
 
+    /// The DINOv2 ViT-S/14 embedder with int8 MatMul/Gemm weights (dynamic quantisation by `scripts/fetch-models`):
+    /// same inputs, outputs and preprocessing as [`Self::dinov2_s14`], about 2.5× faster on CPU, cosine ≥ 0.98 to
+    /// the fp32 features (checked when the file is made).
+    pub fn dinov2_s14_int8() -> Self {
+        ModelSpec {
+            name: "dinov2-s14-int8".to_owned(),
+            path: PathBuf::from("dinov2-s14-int8.onnx"),
+            ..Self::dinov2_s14()
+        }
+    }
+
     /// EfficientNet-Lite0 (1280-d global average pool after the head); normalised `(x/255 - 0.5) / 0.5`.
     pub fn efficientnet_lite0() -> Self {
         ModelSpec {
@@ -321,7 +332,11 @@ impl ModelRegistry {
     /// The models `scripts/fetch-models` provides.
     pub fn builtin() -> Self {
         ModelRegistry {
-            specs: vec![ModelSpec::dinov2_s14(), ModelSpec::efficientnet_lite0()],
+            specs: vec![
+                ModelSpec::dinov2_s14(),
+                ModelSpec::dinov2_s14_int8(),
+                ModelSpec::efficientnet_lite0(),
+            ],
         }
     }
 
@@ -480,14 +495,19 @@ mod tests {
             lite.resolved_path(),
             shared::paths::models_dir().join("elsewhere.onnx")
         );
-        assert_eq!(registry.names().len(), 3);
+        assert_eq!(registry.names().len(), 4);
     }
 
     #[test]
     fn config_file_repeats_the_builtins() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/models.toml");
         let from_file = ModelRegistry::with_file(&path).unwrap();
-        assert_eq!(from_file.specs(), ModelRegistry::builtin().specs());
+        // Every table of the file repeats its built-in exactly (the file may leave a built-in out).
+        let builtin = ModelRegistry::builtin();
+        for spec in from_file.specs() {
+            assert_eq!(Some(spec), builtin.get(&spec.name).ok(), "{}", spec.name);
+        }
+        assert_eq!(from_file.specs().len(), builtin.specs().len());
     }
 
     #[test]

@@ -1,0 +1,94 @@
+//! `camera`: the camera agent. Writes frames from a V4L2 device, a folder of images or a synthetic pattern to
+//! the blackboard (`camera`, zero-copy, validity 0.1 s), paced in real time. Exits 0 on SIGINT/SIGTERM.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use camera::{FrameSize, RunOptions, SourceSpec};
+use clap::Parser;
+
+/// The camera agent: frames in real time to the blackboard's `camera` key.
+#[derive(Parser, Debug)]
+#[command(name = "camera", version)]
+struct Args {
+    /// Where frames come from: `v4l:INDEX` (a V4L2 camera, /dev/videoINDEX), `folder:PATH` (PNG/JPEG images in
+    /// name order) or `synthetic` (a moving pattern with the frame number and time drawn in).
+    #[arg(long)]
+    source: SourceSpec,
+    /// Frames per second, at most (late frames skip ahead rather than drift).
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Frame size WIDTHxHEIGHT; images and camera frames are centre-cropped to its aspect and resized.
+    #[arg(long, default_value = "640x480")]
+    size: FrameSize,
+    /// Key written.
+    #[arg(long, default_value = shared::keys::CAMERA)]
+    key: String,
+    /// Write priority.
+    #[arg(long, default_value_t = 1.0)]
+    priority: f64,
+    /// Seconds each frame stays valid.
+    #[arg(long, default_value_t = 0.1)]
+    validity: f64,
+    /// Start again after the last image of a folder (the default).
+    #[arg(long = "loop", conflicts_with = "once")]
+    looped: bool,
+    /// Play a folder's images once (a device or the pattern: one frame), then exit.
+    #[arg(long)]
+    once: bool,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    frames: Option<u64>,
+    /// Seconds between frame-rate log lines.
+    #[arg(long, default_value_t = 5.0)]
+    report_every: f64,
+    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
+    #[arg(long)]
+    domain: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    blackboard::logging::init("camera");
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("camera: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let domain = shared::Domain::resolve(args.domain.as_deref())?;
+    // The source first: a missing device or an empty folder is reported without waiting for the daemon.
+    let mut source = camera::open(&args.source, args.size, args.fps, args.once)?;
+    let max_frames = match (&args.source, args.once) {
+        (SourceSpec::Folder(_), _) | (_, false) => args.frames,
+        (_, true) => Some(1),
+    };
+    let space = match blackboard::Space::builder("camera").domain(domain).open() {
+        Ok(space) => space,
+        Err(blackboard::Error::Interrupted) => return Ok(()),
+        Err(e) => return Err(e).context("cannot connect to the blackboard"),
+    };
+    let options = RunOptions {
+        key: args.key.clone(),
+        fps: args.fps,
+        validity: args.validity,
+        priority: args.priority,
+        max_frames,
+        report_every: Duration::from_secs_f64(args.report_every.max(0.1)),
+    };
+    let report = camera::run(&space, source.as_mut(), &options)?;
+    tracing::info!(
+        "stopped: {} frames written, {} refused, {} unanswered, {} slots skipped, {} source errors",
+        report.written,
+        report.refused,
+        report.unanswered,
+        report.skipped_slots,
+        report.source_errors
+    );
+    Ok(())
+}

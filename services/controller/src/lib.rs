@@ -1,0 +1,26 @@
+//! The controller agent of whatisthis: it hears a command (`text`), looks at what the camera sees
+//! (`features`), teaches or asks the association memory, and says the reply — "O.K.", "This is a cup.",
+//! "I have no idea." — while guarding the listener so the robot does not hear itself.
+//!
+//! - [`dialogue`]: command + features → reply, with the memory file saved after every change (no blackboard);
+//! - [`voice`]: how replies are voiced (espeak-ng played, discarded, or written to files);
+//! - [`agent`]: the blackboard loop: triggers, the guard on `audio`, `speaking`, `name`, `dialogue`.
+//!
+//! This crate must never lose a stored association silently: a damaged memory file is moved aside, not
+//! overwritten, and features of another dimension are refused rather than mixed in. It must never speak
+//! without holding the guard, and never leave the guard or `speaking` set after a reply.
+
+pub mod agent;
+pub mod dialogue;
+pub mod voice;
+
+pub use agent::Agent;
+pub use dialogue::{Dialogue, Loaded, Reply};
+pub use voice::{RobotVoice, VoiceChoice};
+
+/// The memory file used without `--memory`: `$CACHE/memory/controller.mem`.
+pub fn default_memory_path() -> std::path::PathBuf {
+    shared::paths::cache_dir()
+        .join("memory")
+        .join("controller.mem")
+}

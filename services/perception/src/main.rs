@@ -1,0 +1,148 @@
+//! `perception`: the perception agent. Wakes on `camera`, takes the newest frame, runs the vision model and
+//! writes `features` (validity 0.5 s) zero-copy. With `--bench N` it times the model call instead. Exits 0 on
+//! SIGINT/SIGTERM; a model or runtime that cannot be loaded is a clear error and exit status 1.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use perception::{PerceptionOptions, Perceiver};
+use vision::{FeatureSelect, RgbFrame, RgbImage};
+
+/// The perception agent: newest camera frame in, feature vector out.
+#[derive(Parser, Debug)]
+#[command(name = "perception", version)]
+struct Args {
+    /// Vision model: `dinov2-s14` (default), `dinov2-s14-int8`, `efficientnet-lite0`, or one defined in
+    /// --model-config.
+    #[arg(long, default_value = vision::DEFAULT_MODEL)]
+    model: String,
+    /// Which part of the output becomes the feature: `cls`, `mean-patch` or `token:N` (default: the model's).
+    #[arg(long, value_parser = parse_feature)]
+    feature: Option<FeatureSelect>,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// TOML file with `[[model]]` tables (see config/models.toml) adding models or replacing built-ins.
+    #[arg(long, value_name = "FILE")]
+    model_config: Option<PathBuf>,
+    /// ONNX Runtime library (default: $ORT_DYLIB_PATH, else the cache's lib/libonnxruntime.so.1.32.0).
+    #[arg(long, value_name = "FILE")]
+    ort_library: Option<PathBuf>,
+    /// Key of the frames read.
+    #[arg(long, default_value = shared::keys::CAMERA)]
+    camera_key: String,
+    /// Key of the features written.
+    #[arg(long, default_value = shared::keys::FEATURES)]
+    features_key: String,
+    /// Seconds each feature vector stays valid.
+    #[arg(long, default_value_t = 0.5)]
+    validity: f64,
+    /// Write priority.
+    #[arg(long, default_value_t = 1.0)]
+    priority: f64,
+    /// Seconds between counter log lines.
+    #[arg(long, default_value_t = 5.0)]
+    report_every: f64,
+    /// Instead of running the agent, time N model calls (batch 1) and print one JSON line.
+    #[arg(long, value_name = "N")]
+    bench: Option<usize>,
+    /// With --bench: the image to time on (default: a synthetic 640×480 frame).
+    #[arg(long, value_name = "IMAGE", requires = "bench")]
+    bench_image: Option<PathBuf>,
+    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
+    #[arg(long)]
+    domain: Option<String>,
+}
+
+fn parse_feature(s: &str) -> Result<FeatureSelect, String> {
+    s.parse()
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    blackboard::logging::init("perception");
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("perception: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let options = PerceptionOptions {
+        model: args.model.clone(),
+        feature: args.feature,
+        model_config: args.model_config.clone(),
+        threads: args.threads,
+        ort_library: args.ort_library.clone(),
+        camera_key: args.camera_key.clone(),
+        features_key: args.features_key.clone(),
+        validity: args.validity,
+        priority: args.priority,
+        report_every: Duration::from_secs_f64(args.report_every.max(0.1)),
+    };
+    // The model first: a missing runtime or a bad model is reported without waiting for the daemon.
+    let mut embedder = perception::load_embedder(&options)?;
+    if let Some(n) = args.bench {
+        return bench(args, &mut embedder, n);
+    }
+    let domain = shared::Domain::resolve(args.domain.as_deref())?;
+    let space = match blackboard::Space::builder("perception").domain(domain).open() {
+        Ok(space) => space,
+        Err(blackboard::Error::Interrupted) => return Ok(()),
+        Err(e) => return Err(e).context("cannot connect to the blackboard"),
+    };
+    let mut perceiver = Perceiver::new(embedder);
+    let stats = perception::run(&space, &mut perceiver, &options)?;
+    tracing::info!(
+        "stopped: {} frames processed, {} dropped, {} failed, {} features written; means: model {:.2} ms, \
+         path {:.2} ms, frame→features {:.2} ms",
+        stats.processed,
+        stats.dropped,
+        stats.failed,
+        stats.written,
+        stats.mean_model_ms(),
+        stats.mean_path_ms(),
+        stats.mean_latency_ms()
+    );
+    Ok(())
+}
+
+fn bench(args: &Args, embedder: &mut vision::Embedder, n: usize) -> anyhow::Result<()> {
+    let image = match &args.bench_image {
+        Some(path) => RgbImage::open(path)?,
+        None => RgbImage {
+            data: (0..640 * 480 * 3).map(|i| (i % 251) as u8).collect(),
+            width: 640,
+            height: 480,
+        },
+    };
+    let frame = RgbFrame {
+        data: &image.data,
+        width: image.width,
+        height: image.height,
+    };
+    let t = perception::bench::time_model(embedder, frame, n)?;
+    let summary = |s: perception::bench::Summary| {
+        serde_json::json!({"p50_ms": s.p50, "p90_ms": s.p90, "mean_ms": s.mean, "min_ms": s.min})
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "model": embedder.spec().name,
+            "dim": embedder.dim(),
+            "threads": args.threads,
+            "batch": 1,
+            "n": t.n,
+            "frame": format!("{}x{}", image.width, image.height),
+            "model_only": summary(t.model_only),
+            "call": summary(t.call),
+        })
+    );
+    Ok(())
+}

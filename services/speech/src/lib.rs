@@ -1,0 +1,24 @@
+//! Speech for whatisthis: everything between air and text, as libraries an agent can run in a thin loop.
+//!
+//! - [`wav`]: strict loading of 16 kHz 16-bit PCM wav files (and writing them);
+//! - [`vad`]: the paper's listener segmentation (energy threshold 300 on int16 RMS, 0.3 s pause), streaming;
+//! - [`source`]: where audio comes from, `mic[:NAME]` (cpal capture, resampled to 16 kHz) or
+//!   `wav:PATH[,PATH...]` (files replayed in real time with silence between them), as one chunk stream;
+//! - [`transcriber`]: Whisper (whisper-rs, ggml models, tiny.en by default) tuned for short commands;
+//! - [`voice`]: the robot's voice, espeak-ng played on the default output device or a declared fallback.
+//!
+//! A listener agent is [`source::open`] then [`vad::Segmenter::push`] on each chunk, writing every utterance
+//! it returns; a transcriber agent is [`transcriber::Transcriber::transcribe`] on each utterance it is given;
+//! the controller holds `speaking` around [`voice::Voice::speak`].
+//!
+//! This crate must never talk to the blackboard, spawn agents or keep global state beyond whisper.cpp's log
+//! hook: it turns sound into utterances and text, and text into sound.
+
+#![warn(missing_docs)]
+
+pub mod resample;
+pub mod source;
+pub mod transcriber;
+pub mod vad;
+pub mod voice;
+pub mod wav;

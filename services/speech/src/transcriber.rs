@@ -1,0 +1,454 @@
+//! Whisper transcription of one utterance at a time, tuned for short spoken commands.
+//!
+//! Whisper's encoder is built for 30-second windows (1500 encoder positions, 50 per second of audio). A command
+//! lasts about 1.5 s, so by default the encoder runs on only as many positions as the utterance needs plus a
+//! margin (`audio_ctx`), which is where most of the time goes otherwise. Decoding is greedy, single segment,
+//! without timestamps or temperature fallback, in English. Every call is independent (no context carried from
+//! the previous utterance: commands are unrelated sentences).
+//!
+//! Loading validates the model file's layout before whisper.cpp reads it (see `model_file`), because
+//! whisper.cpp trusts the sizes in the file and aborts the process on nonsense. whisper.cpp's own log lines are
+//! routed into `tracing` (target `whisper_rs`), so they follow the caller's log filter.
+
+mod model_file;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use whisper_rs::{
+    FullParams, SamplingStrategy, WhisperContext, WhisperContextParameters, WhisperState,
+};
+
+pub use model_file::ModelInfo;
+
+use crate::wav::SAMPLE_RATE;
+
+/// The default model file name inside the project's model directory.
+pub const DEFAULT_MODEL_FILE: &str = "ggml-tiny.en.bin";
+
+/// Encoder positions per second of audio (1500 for 30 s).
+const POSITIONS_PER_SECOND: f64 = 50.0;
+
+/// `$CACHE/models/ggml-tiny.en.bin`, where `scripts/fetch-models` puts Whisper tiny.en.
+pub fn default_model_path() -> PathBuf {
+    shared::paths::models_dir().join(DEFAULT_MODEL_FILE)
+}
+
+/// How much of Whisper's 30-second encoder window to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AudioContext {
+    /// The full window the model was trained with (1500 positions): slowest, the reference.
+    Full,
+    /// `ceil(seconds × 50) + margin` positions, capped at the model's window.
+    Fitted {
+        /// Extra positions beyond the audio (50 = 1 s).
+        margin: u32,
+    },
+}
+
+impl AudioContext {
+    /// Encoder positions to use for `samples` samples with a model whose window is `model_ctx`.
+    pub fn positions(self, samples: usize, model_ctx: i32) -> i32 {
+        match self {
+            Self::Full => model_ctx,
+            Self::Fitted { margin } => {
+                let seconds = samples as f64 / f64::from(SAMPLE_RATE);
+                let needed = (seconds * POSITIONS_PER_SECOND).ceil() as i64 + i64::from(margin);
+                needed.clamp(1, i64::from(model_ctx)) as i32
+            }
+        }
+    }
+}
+
+/// Settings of the transcriber.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TranscriberConfig {
+    /// The ggml model file.
+    pub model: PathBuf,
+    /// CPU threads for whisper.cpp. Default 1: ggml's worker threads spin while they wait for each other, so
+    /// when other processes share the cores (the whole system runs on two) a second thread that gets
+    /// preempted stalls the first; measured on this 2-core machine under load, 2 threads took 3–40 s for a
+    /// 1.8 s command where 1 thread took 0.5–1.2 s. Use 2 or more on an otherwise idle machine.
+    pub threads: u32,
+    /// Encoder window (see [`AudioContext`]).
+    pub audio_ctx: AudioContext,
+    /// Spoken language (ignored by English-only models, which is what tiny.en is).
+    pub language: String,
+    /// Utterances shorter than this many seconds are not transcribed (`Ok(None)`).
+    pub min_audio_s: f64,
+    /// Use whisper.cpp's flash attention kernels.
+    pub flash_attn: bool,
+    /// Audio in which no 64 ms window has an int16 RMS above this is silence and not transcribed
+    /// (`Ok(None)`): Whisper turns silence into hallucinated words ("you"), and its no-speech probability
+    /// does not flag it with a shortened window.
+    pub min_peak_rms: f64,
+}
+
+impl Default for TranscriberConfig {
+    fn default() -> Self {
+        Self {
+            model: default_model_path(),
+            threads: 1,
+            audio_ctx: AudioContext::Fitted { margin: 64 },
+            language: "en".to_owned(),
+            min_audio_s: 0.15,
+            flash_attn: false,
+            min_peak_rms: 100.0,
+        }
+    }
+}
+
+/// Why transcription could not be set up or run.
+#[derive(Debug, thiserror::Error)]
+pub enum TranscribeError {
+    /// The model file does not exist.
+    #[error("Whisper model {path} not found; run `scripts/fetch-models` to create it, or pass another ggml model")]
+    ModelMissing {
+        /// The file looked for.
+        path: PathBuf,
+    },
+    /// The model file exists but is broken.
+    #[error("Whisper model {path} is {reason}; delete it and run `scripts/fetch-models` to create it again")]
+    ModelInvalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// whisper.cpp refused a file that looked structurally sound (its reason is in the log, target `whisper_rs`).
+    #[error(
+        "whisper.cpp could not load {path}: {reason} (see whisper.cpp's log lines above); \
+         run `scripts/fetch-models` to create a fresh ggml-tiny.en.bin"
+    )]
+    ModelRejected {
+        /// The file.
+        path: PathBuf,
+        /// whisper-rs's error.
+        reason: String,
+    },
+    /// A setting that cannot work.
+    #[error("bad transcriber setting: {0}")]
+    BadConfig(String),
+    /// whisper.cpp failed while transcribing.
+    #[error("transcription failed while {stage}: {reason}")]
+    Whisper {
+        /// What it was doing.
+        stage: &'static str,
+        /// whisper-rs's error.
+        reason: String,
+    },
+}
+
+/// The text of one utterance and what it cost.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transcript {
+    /// What was said, trimmed; never empty.
+    pub text: String,
+    /// Length of the audio in seconds.
+    pub audio_s: f64,
+    /// Wall time spent in whisper.cpp (mel, encoder, decoder).
+    pub elapsed: Duration,
+    /// Encoder positions used.
+    pub audio_ctx: i32,
+}
+
+/// A loaded Whisper model with its working state, ready for one utterance after another.
+pub struct Transcriber {
+    config: TranscriberConfig,
+    info: ModelInfo,
+    state: WhisperState,
+    /// Kept so the model outlives the state on every whisper-rs version.
+    _context: WhisperContext,
+}
+
+impl std::fmt::Debug for Transcriber {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Transcriber")
+            .field("config", &self.config)
+            .field("info", &self.info)
+            .finish()
+    }
+}
+
+impl Transcriber {
+    /// Validates and loads the model and allocates whisper.cpp's state.
+    pub fn load(config: TranscriberConfig) -> Result<Self, TranscribeError> {
+        if config.threads == 0 || config.threads > 256 {
+            return Err(TranscribeError::BadConfig(format!(
+                "threads must be 1..=256, got {}",
+                config.threads
+            )));
+        }
+        for (name, v) in [
+            ("min_audio_s", config.min_audio_s),
+            ("min_peak_rms", config.min_peak_rms),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(TranscribeError::BadConfig(format!(
+                    "{name} must be a finite number >= 0, got {v}"
+                )));
+            }
+        }
+        let info = check_model(&config.model)?;
+        whisper_rs::install_logging_hooks();
+        let params = WhisperContextParameters {
+            flash_attn: config.flash_attn,
+            ..WhisperContextParameters::default()
+        };
+        let path_str = config.model.to_str().ok_or_else(|| {
+            TranscribeError::BadConfig(format!(
+                "model path {} is not UTF-8",
+                config.model.display()
+            ))
+        })?;
+        let context = WhisperContext::new_with_params(path_str, params).map_err(|e| {
+            TranscribeError::ModelRejected {
+                path: config.model.clone(),
+                reason: e.to_string(),
+            }
+        })?;
+        let state = context
+            .create_state()
+            .map_err(|e| TranscribeError::ModelRejected {
+                path: config.model.clone(),
+                reason: format!("cannot create a decoding state: {e}"),
+            })?;
+        tracing::info!(
+            model = %config.model.display(),
+            layers = info.n_audio_layer,
+            width = info.n_state,
+            threads = config.threads,
+            "Whisper model loaded"
+        );
+        Ok(Self {
+            config,
+            info,
+            state,
+            _context: context,
+        })
+    }
+
+    /// The settings in use.
+    pub fn config(&self) -> &TranscriberConfig {
+        &self.config
+    }
+
+    /// What the model file's header says.
+    pub fn model_info(&self) -> ModelInfo {
+        self.info
+    }
+
+    /// Transcribes 16 kHz mono int16 samples. `Ok(None)` for audio too short to hold a word, and for audio in
+    /// which Whisper hears only non-speech (its `[BLANK_AUDIO]`-style annotations).
+    pub fn transcribe(&mut self, samples: &[i16]) -> Result<Option<Transcript>, TranscribeError> {
+        let audio_s = samples.len() as f64 / f64::from(SAMPLE_RATE);
+        if samples.is_empty() || audio_s < self.config.min_audio_s {
+            return Ok(None);
+        }
+        if peak_rms(samples) <= self.config.min_peak_rms {
+            tracing::debug!(audio_s, "silent utterance not transcribed");
+            return Ok(None);
+        }
+        let started = Instant::now();
+        let pcm: Vec<f32> = samples
+            .iter()
+            .map(|&s| crate::resample::to_f32(s))
+            .collect();
+        let audio_ctx = self
+            .config
+            .audio_ctx
+            .positions(samples.len(), self.info.n_audio_ctx);
+        let mut params = FullParams::new(SamplingStrategy::Greedy { best_of: 1 });
+        params.set_n_threads(self.config.threads as i32);
+        params.set_language(Some(&self.config.language));
+        params.set_translate(false);
+        params.set_no_context(true);
+        params.set_single_segment(true);
+        params.set_no_timestamps(true);
+        params.set_audio_ctx(audio_ctx);
+        // With a shortened window the decoder sometimes never emits end-of-text and repeats the sentence; a
+        // command never needs more tokens than this, so the loop ends early and is collapsed below.
+        params.set_max_tokens(max_tokens(audio_s));
+        // One decoding pass: the temperature fallback re-decodes and would double the time on hard inputs.
+        params.set_temperature(0.0);
+        params.set_temperature_inc(0.0);
+        params.set_suppress_nst(true);
+        params.set_print_special(false);
+        params.set_print_progress(false);
+        params.set_print_realtime(false);
+        params.set_print_timestamps(false);
+        self.state
+            .full(params, &pcm)
+            .map_err(|e| TranscribeError::Whisper {
+                stage: "running the model",
+                reason: e.to_string(),
+            })?;
+        let mut text = String::new();
+        for segment in self.state.as_iter() {
+            let piece = segment
+                .to_str_lossy()
+                .map_err(|e| TranscribeError::Whisper {
+                    stage: "reading the text",
+                    reason: e.to_string(),
+                })?;
+            text.push_str(&piece);
+        }
+        let text = collapse_repetition(&strip_annotations(&text));
+        let elapsed = started.elapsed();
+        if text.is_empty() {
+            tracing::debug!(audio_s, "no speech in the utterance");
+            return Ok(None);
+        }
+        Ok(Some(Transcript {
+            text,
+            audio_s,
+            elapsed,
+            audio_ctx,
+        }))
+    }
+}
+
+/// Checks that the model exists and is structurally a ggml Whisper model.
+pub fn check_model(path: &Path) -> Result<ModelInfo, TranscribeError> {
+    if !path.exists() {
+        return Err(TranscribeError::ModelMissing {
+            path: path.to_owned(),
+        });
+    }
+    model_file::check(path).map_err(|reason| TranscribeError::ModelInvalid {
+        path: path.to_owned(),
+        reason,
+    })
+}
+
+/// The largest RMS over 1024-sample windows (the segmenter's chunk).
+fn peak_rms(samples: &[i16]) -> f64 {
+    samples
+        .chunks(1024)
+        .map(crate::vad::rms)
+        .fold(0.0, f64::max)
+}
+
+/// Token budget for `audio_s` seconds: fast speech is about 4 tokens per second, punctuation included.
+fn max_tokens(audio_s: f64) -> i32 {
+    ((audio_s * 6.0).ceil() as i32 + 10).min(224)
+}
+
+/// Reduces a decoder loop ("What is this? What is this? What is") to its first period.
+///
+/// Words are compared without case and punctuation; the text is a loop when some prefix of at most half the
+/// words, repeated, reproduces every following word (the last repetition may be cut short).
+fn collapse_repetition(text: &str) -> String {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let key = |w: &str| -> String {
+        w.chars()
+            .filter(|c| c.is_alphanumeric())
+            .flat_map(char::to_lowercase)
+            .collect()
+    };
+    let keys: Vec<String> = words.iter().map(|w| key(w)).collect();
+    for period in 1..=keys.len() / 2 {
+        if (period..keys.len()).all(|i| keys[i] == keys[i % period]) {
+            let kept = words[..period].join(" ");
+            tracing::debug!(original = text, kept, "collapsed a repeating transcript");
+            return kept;
+        }
+    }
+    text.to_owned()
+}
+
+/// Removes Whisper's non-speech annotations (`[BLANK_AUDIO]`, `(music)`, `*coughs*`) and trims.
+fn strip_annotations(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut closing: Option<char> = None;
+    for c in text.chars() {
+        match closing {
+            Some(end) if c == end => closing = None,
+            Some(_) => {}
+            None => match c {
+                '[' => closing = Some(']'),
+                '(' => closing = Some(')'),
+                '*' => closing = Some('*'),
+                _ => out.push(c),
+            },
+        }
+    }
+    out.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn audio_context_fits_the_utterance() {
+        let fitted = AudioContext::Fitted { margin: 64 };
+        assert_eq!(fitted.positions(24_000, 1500), 75 + 64);
+        assert_eq!(fitted.positions(16_001, 1500), 51 + 64);
+        assert_eq!(fitted.positions(16_000 * 60, 1500), 1500);
+        assert_eq!(AudioContext::Full.positions(100, 1500), 1500);
+        assert_eq!(AudioContext::Fitted { margin: 0 }.positions(0, 1500), 1);
+    }
+
+    #[test]
+    fn annotations_are_removed() {
+        assert_eq!(strip_annotations(" [BLANK_AUDIO]"), "");
+        assert_eq!(strip_annotations(" (wind blowing) "), "");
+        assert_eq!(strip_annotations(" This is a cup."), "This is a cup.");
+        assert_eq!(
+            strip_annotations("What [inaudible] is this?"),
+            "What is this?"
+        );
+        assert_eq!(
+            strip_annotations("*coughs* No, this is a bottle."),
+            "No, this is a bottle."
+        );
+    }
+
+    #[test]
+    fn repetition_loops_are_collapsed() {
+        assert_eq!(
+            collapse_repetition("What is this? What is this? What is this? What"),
+            "What is this?"
+        );
+        assert_eq!(
+            collapse_repetition("This is a cup this is a cup this is a"),
+            "This is a cup"
+        );
+        assert_eq!(collapse_repetition("This is a cup."), "This is a cup.");
+        assert_eq!(collapse_repetition("no no"), "no");
+        assert_eq!(
+            collapse_repetition("This is a bottle, a bottle"),
+            "This is a bottle, a bottle"
+        );
+        assert_eq!(collapse_repetition(""), "");
+        assert!(max_tokens(1.5) >= 15 && max_tokens(100.0) == 224);
+    }
+
+    #[test]
+    fn missing_model_names_the_script() {
+        let err = Transcriber::load(TranscriberConfig {
+            model: "/nonexistent/ggml-tiny.en.bin".into(),
+            ..Default::default()
+        })
+        .unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, TranscribeError::ModelMissing { .. }));
+        assert!(
+            msg.contains("/nonexistent/ggml-tiny.en.bin") && msg.contains("scripts/fetch-models"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let zero = TranscriberConfig {
+            threads: 0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            Transcriber::load(zero),
+            Err(TranscribeError::BadConfig(_))
+        ));
+    }
+}

@@ -1,0 +1,82 @@
+//! Whisper on synthesized commands: file by file, and through the listener's path (replay source + segmenter).
+
+mod common;
+
+use speech::source::{self, SourceOptions, SourceSpec};
+use speech::transcriber::{Transcriber, TranscriberConfig};
+use speech::vad::{Segmenter, SegmenterConfig};
+
+fn transcriber() -> Transcriber {
+    let config = TranscriberConfig {
+        model: common::model(),
+        ..TranscriberConfig::default()
+    };
+    match Transcriber::load(config) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn commands_are_transcribed() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = transcriber();
+    for (name, text, voice) in common::COMMANDS {
+        let wav = common::utterance(dir.path(), name, text, voice);
+        let samples = speech::wav::load(&wav).unwrap();
+        let got = t
+            .transcribe(&samples)
+            .unwrap()
+            .expect("speech must give text");
+        assert_eq!(
+            common::normalize(&got.text),
+            common::normalize(text),
+            "{name}: {got:?}"
+        );
+        assert!(got.audio_ctx < 1500);
+        eprintln!("{name}: {got:?}");
+    }
+}
+
+#[test]
+fn replayed_commands_are_segmented_and_transcribed() {
+    let dir = tempfile::tempdir().unwrap();
+    let paths: Vec<_> = common::COMMANDS
+        .iter()
+        .map(|(name, text, voice)| common::utterance(dir.path(), name, text, voice))
+        .collect();
+    let options = SourceOptions {
+        paced: false,
+        ..SourceOptions::default()
+    };
+    let mut src = source::open(&SourceSpec::Wav(paths), &options).unwrap();
+    let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
+    let mut utterances = Vec::new();
+    while let Some(chunk) = src.next_chunk().unwrap() {
+        utterances.extend(seg.push(&chunk));
+    }
+    assert_eq!(utterances.len(), 3, "one utterance per file");
+    let mut t = transcriber();
+    for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
+        let got = t
+            .transcribe(&u.samples)
+            .unwrap()
+            .expect("speech must give text");
+        assert_eq!(
+            common::normalize(&got.text),
+            common::normalize(text),
+            "{name}: {got:?}"
+        );
+    }
+}
+
+#[test]
+fn silence_and_tiny_audio_give_no_text() {
+    let mut t = transcriber();
+    assert!(t.transcribe(&[]).unwrap().is_none());
+    assert!(t.transcribe(&[0i16; 800]).unwrap().is_none());
+    // Two seconds of near-silence: Whisper would hear "you" in it.
+    let hiss: Vec<i16> = (0..32_000).map(|i| ((i * 7919) % 61) as i16 - 30).collect();
+    let silent = t.transcribe(&hiss).unwrap();
+    assert!(silent.is_none(), "{silent:?}");
+}

@@ -1,0 +1,134 @@
+//! `transcribe WAV...`: prints what Whisper hears in each wav file, through the same `speech::transcriber` code
+//! the transcriber agent runs, so a recording can be checked without starting the system.
+//!
+//! Output: one line per file, `PATH<TAB>TRANSCRIPT` (empty transcript when Whisper heard no speech), or with
+//! `--json` one JSON object per line with timings. A file that cannot be read is reported on stderr by name and
+//! makes the exit status non-zero; the other files are still transcribed. This tool must never write anything
+//! but its report.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use speech::transcriber::{AudioContext, Transcriber, TranscriberConfig};
+
+/// Print the Whisper transcript of each wav file (16 kHz 16-bit PCM mono or stereo).
+#[derive(Debug, Parser)]
+#[command(name = "transcribe", version)]
+struct Args {
+    /// ggml Whisper model [default: $CACHE/models/ggml-tiny.en.bin]
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// CPU threads for whisper.cpp.
+    #[arg(long, default_value_t = 1)]
+    threads: u32,
+    /// Encoder positions beyond the audio's length (50 = 1 s); `full` runs the whole 30-second window.
+    #[arg(long, default_value = "64")]
+    audio_ctx_margin: String,
+    /// Use flash attention in whisper.cpp.
+    #[arg(long)]
+    flash_attn: bool,
+    /// One JSON object per line: path, text, audio seconds, wall and CPU seconds of the transcription.
+    #[arg(long)]
+    json: bool,
+    /// Wav files.
+    #[arg(required = true)]
+    wavs: Vec<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .init();
+    match run(Args::parse()) {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("transcribe: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Transcribes every file; `Ok(false)` when some file failed.
+fn run(args: Args) -> anyhow::Result<bool> {
+    let audio_ctx = match args.audio_ctx_margin.as_str() {
+        "full" => AudioContext::Full,
+        m => AudioContext::Fitted {
+            margin: m.parse().with_context(|| {
+                format!("--audio-ctx-margin: `{m}` is neither a number nor `full`")
+            })?,
+        },
+    };
+    let mut config = TranscriberConfig {
+        threads: args.threads,
+        audio_ctx,
+        flash_attn: args.flash_attn,
+        ..TranscriberConfig::default()
+    };
+    if let Some(model) = args.model {
+        config.model = model;
+    }
+    let load_started = std::time::Instant::now();
+    let mut transcriber = Transcriber::load(config)?;
+    let load_s = load_started.elapsed().as_secs_f64();
+    let mut all_ok = true;
+    let mut stdout = std::io::stdout().lock();
+    for path in &args.wavs {
+        let cpu_before = cpu_seconds();
+        let result = speech::wav::load(path)
+            .map_err(anyhow::Error::from)
+            .and_then(|samples| {
+                transcriber
+                    .transcribe(&samples)
+                    .with_context(|| path.display().to_string())
+                    .map(|t| (samples.len(), t))
+            });
+        match result {
+            Ok((n, transcript)) => {
+                let cpu_s = cpu_seconds() - cpu_before;
+                let text = transcript.as_ref().map(|t| t.text.as_str()).unwrap_or("");
+                if args.json {
+                    let line = serde_json::json!({
+                        "path": path.display().to_string(),
+                        "text": text,
+                        "audio_s": n as f64 / f64::from(speech::wav::SAMPLE_RATE),
+                        "transcribe_s": transcript.as_ref().map(|t| t.elapsed.as_secs_f64()),
+                        "audio_ctx": transcript.as_ref().map(|t| t.audio_ctx),
+                        "cpu_s": cpu_s,
+                        "model_load_s": load_s,
+                    });
+                    writeln!(stdout, "{line}")?;
+                } else {
+                    writeln!(stdout, "{}\t{text}", path.display())?;
+                }
+            }
+            Err(e) => {
+                all_ok = false;
+                eprintln!("transcribe: {e:#}");
+            }
+        }
+    }
+    Ok(all_ok)
+}
+
+/// CPU time used by this process so far (all threads), in seconds. Wall time on a shared machine depends on
+/// the other load; CPU time shows what the transcription itself costs.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage only writes into the struct it is given.
+    let usage = unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_SELF, &mut usage) != 0 {
+            return 0.0;
+        }
+        usage
+    };
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    secs(usage.ru_utime) + secs(usage.ru_stime)
+}

@@ -1,0 +1,111 @@
+//! The `camera` agent as a process: a missing device or an empty folder is a clear error naming the
+//! alternatives; the synthetic source writes fresh frames of any size from 16×16 to 8 MB, never faster than
+//! `--fps`, and exits 0 on SIGTERM.
+
+use std::time::{Duration, Instant};
+
+use blackboard::Space;
+use shared::payload::Frame;
+use whatisthis::TestDomain;
+
+#[test]
+fn no_v4l_device_is_a_clear_error() {
+    let td = TestDomain::new("camnodev");
+    // No daemon: the source is opened (and refused) before the blackboard is contacted.
+    let out = td.run("camera", &["--source", "v4l:97"]).no_panic();
+    assert_eq!(out.code, Some(1), "{out:?}");
+    assert!(
+        out.stderr.contains("camera 97")
+            && out.stderr.contains("folder:PATH")
+            && out.stderr.contains("synthetic"),
+        "the error must name the alternatives: {}",
+        out.stderr
+    );
+}
+
+#[test]
+fn bad_sources_are_clear_errors() {
+    let td = TestDomain::new("cambad");
+    let empty = std::env::temp_dir().join(format!("wit-{}-camempty", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    std::fs::write(empty.join("broken.png"), b"not a png").unwrap();
+    let source = format!("folder:{}", empty.display());
+    let out = td.run("camera", &["--source", &source]).no_panic();
+    let _ = std::fs::remove_dir_all(&empty);
+    assert_eq!(out.code, Some(1), "{out:?}");
+    assert!(
+        out.stderr.contains("no readable") && out.stderr.contains("broken.png"),
+        "{}",
+        out.stderr
+    );
+
+    let out = td.run("camera", &["--source", "webcam"]).no_panic();
+    assert_ne!(out.code, Some(0));
+    assert!(out.stderr.contains("synthetic"), "{}", out.stderr);
+    let out = td
+        .run("camera", &["--source", "synthetic", "--size", "0x10"])
+        .no_panic();
+    assert_ne!(out.code, Some(0));
+}
+
+/// Frames seen on `key` within `window`: (count of distinct samples, last header).
+fn watch(space: &Space, key: &str, window: Duration) -> (u64, Option<shared::FrameHeader>, usize) {
+    let mut reader = space.payload_reader::<Frame>(key).unwrap();
+    let trigger = reader.trigger().unwrap();
+    let start = Instant::now();
+    let (mut n, mut last, mut bytes) = (0u64, None::<shared::FrameHeader>, 0usize);
+    while start.elapsed() < window {
+        if trigger.wait(Duration::from_millis(50)).unwrap() == 0 {
+            continue;
+        }
+        if let Some(v) = reader.latest().unwrap() {
+            let h = *v.header();
+            if last.is_some_and(|l| l.tag.seq == h.tag.seq) {
+                continue;
+            }
+            if let Some(l) = last {
+                assert!(h.frame_seq > l.frame_seq, "frame numbers advance");
+                assert!(h.captured_ns > l.captured_ns, "capture times advance");
+            }
+            bytes = v.data().len();
+            assert_eq!(bytes, h.byte_len());
+            last = Some(h);
+            n += 1;
+        }
+    }
+    (n, last, bytes)
+}
+
+#[test]
+fn synthetic_frames_of_every_size_are_paced_and_stop_cleanly() {
+    let td = TestDomain::new("camsynth");
+    let mut daemon = td.start_daemon();
+    let space = Space::builder("test-reader")
+        .domain(td.domain().clone())
+        .wait_for_daemon(Some(Duration::from_secs(10)))
+        .open()
+        .unwrap();
+    for (i, (size, w, h)) in [("16x16", 16u32, 16u32), ("1664x1664", 1664, 1664)]
+        .into_iter()
+        .enumerate()
+    {
+        let key = format!("camera/{i}");
+        let mut camera = td.spawn_piped(
+            "camera",
+            &["--source", "synthetic", "--key", &key, "--size", size, "--fps", "20"],
+        );
+        // Let it start, then count for two seconds.
+        let _ = watch(&space, &key, Duration::from_millis(700));
+        let window = Duration::from_secs(2);
+        let (n, last, bytes) = watch(&space, &key, window);
+        let last = last.unwrap_or_else(|| panic!("no frame of {size} arrived"));
+        assert_eq!((last.width, last.height), (w, h));
+        assert_eq!(bytes, (w * h * 3) as usize);
+        assert!(n >= 1, "{size}: frames arrive");
+        // Never faster than --fps (2 s at 20 fps, one slot of slack for the window's edges).
+        assert!(n <= 41, "{size}: {n} frames in {window:?} at 20 fps");
+        assert_eq!(camera.terminate(Duration::from_secs(5)), Some(0));
+    }
+    drop(space);
+    assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
+}

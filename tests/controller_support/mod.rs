@@ -1,0 +1,242 @@
+//! Shared by the `controller_*` tests: a scene process-side feature writer with distinct synthetic objects, the
+//! controller started as a real process, and one spoken exchange through `bb put text`.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use blackboard::{Space, WriteOptions};
+use shared::payload::FeatureHeader;
+use shared::{clock, Domain, Features, Value};
+use whatisthis::{Proc, TestDomain};
+
+/// The paper's feature dimension.
+pub const DIM: usize = 384;
+
+/// A fixed pseudo-random direction of `dim` floats for `seed`, scaled to the norm of a ViT CLS feature (≈ 60).
+/// Independent seeds give nearly orthogonal directions.
+pub fn direction(seed: u64, dim: usize) -> Vec<f32> {
+    let mut state = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 33) as f64 / (1u64 << 31) as f64) as f32 - 0.5
+    };
+    let v: Vec<f32> = (0..dim).map(|_| next() + next() + next()).collect();
+    scale_to(v, 60.0)
+}
+
+/// `a·x + b·y`, rescaled to norm 60.
+pub fn mix(a: f32, x: &[f32], b: f32, y: &[f32]) -> Vec<f32> {
+    scale_to(x.iter().zip(y).map(|(p, q)| a * p + b * q).collect(), 60.0)
+}
+
+fn scale_to(v: Vec<f32>, norm: f32) -> Vec<f32> {
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+    v.into_iter().map(|x| x * norm / n).collect()
+}
+
+/// A process-side "perception": writes the features of whatever is shown to `features` every 40 ms (validity
+/// 0.5 s), each frame with a little noise of its own like a real camera; nothing when nothing is shown.
+pub struct Scene {
+    shown: Arc<Mutex<Option<Vec<f32>>>>,
+    written: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Scene {
+    /// Starts writing in `domain` (the daemon must run).
+    pub fn start(domain: &Domain) -> Self {
+        let shown: Arc<Mutex<Option<Vec<f32>>>> = Arc::new(Mutex::new(None));
+        let written = Arc::new(AtomicU64::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s, w, st, domain) = (shown.clone(), written.clone(), stop.clone(), domain.clone());
+        let thread = std::thread::spawn(move || {
+            let space = Space::builder("scene")
+                .domain(domain)
+                .wait_for_daemon(Some(Duration::from_secs(10)))
+                .open()
+                .expect("scene: open the blackboard");
+            let mut writer = space
+                .payload_writer::<Features>("features")
+                .expect("scene: features writer");
+            let mut frame = 0u64;
+            while !st.load(Ordering::SeqCst) {
+                let current = s.lock().map(|g| g.clone()).unwrap_or(None);
+                if let Some(v) = current {
+                    frame += 1;
+                    let noise = direction(1_000_000 + frame, v.len());
+                    let data: Vec<f32> = v.iter().zip(&noise).map(|(x, n)| x + 0.03 * n).collect();
+                    let header =
+                        FeatureHeader::new(data.len() as u32, frame, clock::now_ns(), "synthetic");
+                    let options = WriteOptions {
+                        validity: Some(0.5),
+                        priority: 1.0,
+                    };
+                    // NaN features are meant to reach the controller as they are.
+                    let data = if v.iter().any(|x| x.is_nan()) {
+                        v.clone()
+                    } else {
+                        data
+                    };
+                    if writer.write_slice(header, &data, options).is_ok() {
+                        w.fetch_add(1, Ordering::SeqCst);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(40));
+            }
+        });
+        Self {
+            shown,
+            written,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Shows `features` (or nothing) and returns once the new view is on the blackboard (or, for nothing, once
+    /// the last features have expired).
+    pub fn show(&self, features: Option<Vec<f32>>) {
+        let nothing = features.is_none();
+        *self.shown.lock().unwrap() = features;
+        if nothing {
+            std::thread::sleep(Duration::from_millis(700));
+            return;
+        }
+        let target = self.written.load(Ordering::SeqCst) + 2;
+        let start = Instant::now();
+        while self.written.load(Ordering::SeqCst) < target {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "scene: no features written in 10 s"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+impl Drop for Scene {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The test's own client of the blackboard, for reading entries.
+pub fn observer(td: &TestDomain) -> Space {
+    Space::builder("observer")
+        .domain(td.domain().clone())
+        .wait_for_daemon(Some(Duration::from_secs(10)))
+        .open()
+        .expect("observer: open the blackboard")
+}
+
+/// A fresh directory for memory files.
+pub fn scratch_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("wit-controller-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create a scratch directory");
+    dir
+}
+
+/// Starts the controller with `memory` and `--voice none` plus `extra` arguments, and waits until it listens
+/// (it writes `speaking` = false once its trigger on `text` exists).
+pub fn start_controller(td: &TestDomain, space: &Space, memory: &Path, extra: &[&str]) -> Proc {
+    assert!(
+        std::process::Command::new("espeak-ng")
+            .arg("--version")
+            .output()
+            .is_ok(),
+        "espeak-ng is missing: the controller's voice needs it (apt-get install espeak-ng)"
+    );
+    let memory = memory.to_str().expect("UTF-8 scratch path");
+    let mut args = vec!["--memory", memory, "--voice", "none"];
+    args.extend_from_slice(extra);
+    let mut p = td.spawn_piped("controller", &args);
+    let start = Instant::now();
+    loop {
+        if let Some(slot) = space.entry("speaking") {
+            if slot.header.writer_pid == p.pid() {
+                return p;
+            }
+        }
+        assert!(p.alive(), "the controller exited at start");
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the controller did not come up in 20 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until no reply is in progress: the guard on `audio` is not held.
+pub fn wait_idle(space: &Space) {
+    let start = Instant::now();
+    while space
+        .entry("audio")
+        .is_some_and(|s| s.header.is_valid(clock::now_ns()))
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the controller kept the guard for 20 s"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The sequence number of the `dialogue` entry (0 before the first).
+pub fn dialogue_seq(space: &Space) -> u64 {
+    space.entry("dialogue").map_or(0, |s| s.header.seq)
+}
+
+/// Waits for a `dialogue` entry newer than `seq` and returns (heard, replied).
+pub fn next_dialogue(space: &Space, seq: u64) -> (String, String) {
+    let start = Instant::now();
+    loop {
+        if let Some(slot) = space.entry("dialogue") {
+            if slot.header.seq > seq {
+                let Some(Value::Text(line)) = slot.small_value(clock::now_ns()) else {
+                    panic!("dialogue is not text: {slot:?}");
+                };
+                let (heard, replied) = line
+                    .split_once('\t')
+                    .expect("dialogue is heard<TAB>replied");
+                return (heard.to_owned(), replied.to_owned());
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "no reply within 15 s"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Says `text` (as the transcriber would: `bb put text … --validity 1`) once the robot is quiet, and returns
+/// what it replied ("" for a remark it ignores).
+pub fn exchange(td: &TestDomain, space: &Space, text: &str) -> String {
+    wait_idle(space);
+    let seq = dialogue_seq(space);
+    td.bb(&["put", "text", text, "--type", "text", "--validity", "1"])
+        .ok();
+    let (heard, replied) = next_dialogue(space, seq);
+    match heard.strip_suffix('…') {
+        // Shortened to fit the entry next to the reply.
+        Some(start) => assert!(
+            text.starts_with(start),
+            "the dialogue shows what was heard: {heard:?}"
+        ),
+        None => assert_eq!(heard, text.trim(), "the dialogue shows what was heard"),
+    }
+    replied
+}
