@@ -245,6 +245,27 @@ impl TestDomain {
         }
     }
 
+    /// Starts `bin args…` in the background with its stderr (its log, at `RUST_LOG=info`) going to `log`, which
+    /// [`wait_for_log`] can watch; its stdout is readable with [`Proc::read_line`].
+    pub fn spawn_logged(&self, bin_name: &str, args: &[&str], log: &std::path::Path) -> Proc {
+        let file = std::fs::File::create(log)
+            .unwrap_or_else(|e| panic!("cannot create the log {}: {e}", log.display()));
+        let mut child = self
+            .command(bin_name)
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(file)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {bin_name}: {e}"));
+        let stdout = child.stdout.take().map(BufReader::new);
+        Proc {
+            name: bin_name.to_owned(),
+            child,
+            stdout,
+        }
+    }
+
     /// Starts the daemon and waits until it serves (a `bb list` succeeds).
     pub fn start_daemon(&self) -> Proc {
         let p = self.spawn_piped("blackboardd", &[]);
@@ -289,4 +310,18 @@ impl Drop for TestDomain {
 /// Parses a JSON line printed by a probe.
 pub fn json_line(line: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("not a JSON line ({e}): {line:?}"))
+}
+
+/// Waits up to `timeout` for `needle` to appear in the log file `log`; returns whether it did.
+pub fn wait_for_log(log: &std::path::Path, needle: &str, timeout: Duration) -> bool {
+    let start = Instant::now();
+    loop {
+        if std::fs::read_to_string(log).is_ok_and(|t| t.contains(needle)) {
+            return true;
+        }
+        if start.elapsed() >= timeout {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

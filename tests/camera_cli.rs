@@ -1,6 +1,6 @@
 //! The `camera` agent as a process: a missing device or an empty folder is a clear error naming the
 //! alternatives; the synthetic source writes fresh frames of any size from 16×16 to 8 MB, never faster than
-//! `--fps`, and exits 0 on SIGTERM.
+//! `--fps`, and exits 0 on SIGTERM; a folder with `--hold` shows each image for many frames, in name order.
 
 use std::time::{Duration, Instant};
 
@@ -92,7 +92,16 @@ fn synthetic_frames_of_every_size_are_paced_and_stop_cleanly() {
         let key = format!("camera/{i}");
         let mut camera = td.spawn_piped(
             "camera",
-            &["--source", "synthetic", "--key", &key, "--size", size, "--fps", "20"],
+            &[
+                "--source",
+                "synthetic",
+                "--key",
+                &key,
+                "--size",
+                size,
+                "--fps",
+                "20",
+            ],
         );
         // Let it start, then count for two seconds.
         let _ = watch(&space, &key, Duration::from_millis(700));
@@ -108,4 +117,95 @@ fn synthetic_frames_of_every_size_are_paced_and_stop_cleanly() {
     }
     drop(space);
     assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
+}
+
+/// A fingerprint (byte sum) of each distinct frame on `key` within `window`, in arrival order.
+fn fingerprints(space: &Space, key: &str, window: Duration) -> Vec<u64> {
+    let mut reader = space.payload_reader::<Frame>(key).unwrap();
+    let trigger = reader.trigger().unwrap();
+    let start = Instant::now();
+    let (mut last, mut out) = (None, Vec::new());
+    while start.elapsed() < window {
+        if trigger.wait(Duration::from_millis(50)).unwrap() == 0 {
+            continue;
+        }
+        if let Some(v) = reader.latest().unwrap() {
+            let seq = v.header().tag.seq;
+            if last != Some(seq) {
+                last = Some(seq);
+                out.push(v.data().iter().map(|&b| u64::from(b)).sum());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_held_folder_repeats_each_image_in_name_order() {
+    let td = TestDomain::new("camhold");
+    let dir = std::env::temp_dir().join(format!("wit-{}-camhold", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Two photos of the model cache (`scripts/fetch-models`), as a.png and b.png.
+    for (photo, name) in [("chelsea.png", "a.png"), ("coffee.png", "b.png")] {
+        let from = shared::paths::images_dir().join("skimage").join(photo);
+        assert!(
+            from.is_file(),
+            "{} is missing: run scripts/fetch-models",
+            from.display()
+        );
+        std::fs::copy(&from, dir.join(name)).unwrap();
+    }
+    let source = format!("folder:{}", dir.display());
+
+    // --hold is for folders only.
+    let out = td
+        .run("camera", &["--source", "synthetic", "--hold", "1"])
+        .no_panic();
+    assert_eq!(out.code, Some(1), "{out:?}");
+    assert!(out.stderr.contains("folder:PATH"), "{}", out.stderr);
+    let out = td
+        .run("camera", &["--source", &source, "--hold", "-2"])
+        .no_panic();
+    assert_ne!(out.code, Some(0), "{out:?}");
+
+    let mut daemon = td.start_daemon();
+    let space = Space::builder("test-reader")
+        .domain(td.domain().clone())
+        .wait_for_daemon(Some(Duration::from_secs(10)))
+        .open()
+        .unwrap();
+    let mut camera = td.spawn_piped(
+        "camera",
+        &[
+            "--source", &source, "--size", "32x24", "--fps", "20", "--hold", "1",
+        ],
+    );
+    let seen = fingerprints(&space, "camera", Duration::from_secs(5));
+    assert_eq!(camera.terminate(Duration::from_secs(5)), Some(0));
+    drop(space);
+    assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+
+    // Runs of equal frames: a, b, a, … in turn, each complete run several frames long (20 fps, 1 s each).
+    let mut runs: Vec<(u64, usize)> = Vec::new();
+    for g in seen {
+        match runs.last_mut() {
+            Some((v, n)) if *v == g => *n += 1,
+            _ => runs.push((g, 1)),
+        }
+    }
+    assert!(runs.len() >= 3, "the images must change: {runs:?}");
+    // Two images only, alternating (runs differ from their neighbours by construction).
+    assert!(
+        runs.iter()
+            .skip(2)
+            .zip(&runs)
+            .all(|(r, two_before)| r.0 == two_before.0),
+        "{runs:?}"
+    );
+    let inner = &runs[1..runs.len() - 1];
+    assert!(
+        inner.iter().all(|(_, n)| *n >= 2),
+        "each image is held: {runs:?}"
+    );
 }

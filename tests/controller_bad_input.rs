@@ -1,6 +1,7 @@
 //! Bad input to the real controller: a damaged memory file (kept aside, never replaced), empty and huge
 //! transcripts, a 1,000-character name, no features, NaN features and features of another dimension (a
-//! perception model swap from 384 to 1280) — each handled clearly, no crash, nothing lost.
+//! perception model swap from dinov2-s14's 384-d to efficientnet-lite0's 1280-d features of the same photo) —
+//! each handled clearly, no crash, nothing lost. Features are those of real photos (through the real `embed`).
 //! (Non-UTF-8 transcripts cannot be written as text entries; the controller's unit tests cover them.)
 
 mod controller_support;
@@ -18,7 +19,7 @@ fn a_damaged_memory_file_is_kept_aside_and_the_controller_starts_empty() {
     let dir = scratch_dir("corrupt");
     let memory = dir.join("controller.mem");
     let scene = Scene::start(td.domain());
-    let cup = direction(21, DIM);
+    let cup = photo("coffee");
     scene.show(Some(cup.clone()));
 
     let mut controller = start_controller(&td, &space, &memory, &[]);
@@ -72,7 +73,7 @@ fn bad_transcripts_and_features_are_handled_and_nothing_is_lost() {
     let dir = scratch_dir("bad");
     let memory = dir.join("controller.mem");
     let scene = Scene::start(td.domain());
-    let cup = direction(31, DIM);
+    let cup = photo("coffee");
     scene.show(Some(cup.clone()));
     let mut controller = start_controller(&td, &space, &memory, &[]);
     assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
@@ -114,7 +115,7 @@ fn bad_transcripts_and_features_are_handled_and_nothing_is_lost() {
         exchange(&td, &space, "What is this?"),
         "I cannot see anything."
     );
-    let mut nan = direction(32, DIM);
+    let mut nan = photo("chelsea");
     nan[7] = f32::NAN;
     scene.show(Some(nan));
     assert_eq!(
@@ -122,7 +123,9 @@ fn bad_transcripts_and_features_are_handled_and_nothing_is_lost() {
         "I cannot see anything."
     );
     // The perception model is swapped for one with 1280-d features.
-    scene.show(Some(direction(33, 1280)));
+    let swapped = photo_other_model("coffee");
+    assert_eq!(swapped.len(), 1280);
+    scene.show(Some(swapped));
     let other = "My memory was made with another vision model. I cannot use it with this one.";
     assert_eq!(exchange(&td, &space, "This is a bottle."), other);
     assert_eq!(exchange(&td, &space, "What is this?"), other);

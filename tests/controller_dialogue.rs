@@ -1,8 +1,9 @@
-//! The controller answers through the real daemon: two objects taught and asked, "I have no idea" for one never
-//! taught, a correction that fixes a wrong answer at once, and after a SIGKILL and restart it still knows every
-//! name. Features come from a writer in this process (distinct synthetic vectors per object), utterances from
-//! `bb put text`, the controller is the real binary with `--voice none` (espeak-ng synthesizes each reply for
-//! its length; nothing is played).
+//! The controller answers through the real daemon, on the features of real photos (scikit-image's cat, cup,
+//! motorcycle, rocket, astronaut, through the real `embed` binary and the default model): objects taught and
+//! asked from other views, "I have no idea" for one never taught, a correction that fixes a wrong answer at
+//! once, and after a SIGKILL and restart it still knows every name. Utterances come from `bb put text`, the
+//! controller is the real binary with `--voice none` (espeak-ng synthesizes each reply for its length; nothing is
+//! played).
 
 mod controller_support;
 
@@ -11,6 +12,15 @@ use std::time::Duration;
 use controller_support::*;
 use shared::{clock, Value};
 use whatisthis::TestDomain;
+
+/// The `name` entry: its value and validity in seconds.
+fn shown_name(space: &blackboard::Space) -> (Option<Value>, f64) {
+    let value = space.read("name").unwrap();
+    let validity = space.entry("name").map_or(0.0, |s| {
+        s.header.expires_ns.saturating_sub(s.header.written_ns) as f64 / 1e9
+    });
+    (value, validity)
+}
 
 #[test]
 fn teaches_asks_corrects_and_remembers_after_sigkill() {
@@ -22,57 +32,71 @@ fn teaches_asks_corrects_and_remembers_after_sigkill() {
     let scene = Scene::start(td.domain());
     let mut controller = start_controller(&td, &space, &memory, &[]);
 
-    let cup = direction(1, DIM);
-    let bottle = direction(2, DIM);
-    // A mug looks much like the cup (cosine 0.8) but is another object.
-    let mug = mix(0.8, &cup, 0.6, &direction(3, DIM));
-    // Unlike anything taught.
-    let stranger = mix(-1.0, &cup, -1.0, &bottle);
-
-    scene.show(Some(cup.clone()));
+    scene.show(Some(photo("chelsea")));
     assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
-    assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
+    // The user names the cat wrongly, hears the wrong name back, and corrects it: right at once.
+    assert_eq!(exchange(&td, &space, "This is a dog."), "O.K.");
+    let (name, validity) = shown_name(&space);
     assert_eq!(
-        space.read("name").unwrap(),
-        Some(Value::Text("cup".into())),
+        name,
+        Some(Value::Text("dog".into())),
         "name shows what was learned"
     );
-    scene.show(Some(bottle.clone()));
-    assert_eq!(exchange(&td, &space, "this is a bottle"), "O.K.");
-
-    scene.show(Some(cup.clone()));
-    assert_eq!(exchange(&td, &space, "What is this?"), "This is a cup.");
-    assert_eq!(space.read("name").unwrap(), Some(Value::Text("cup".into())));
-    scene.show(Some(bottle.clone()));
-    assert_eq!(exchange(&td, &space, "what's this"), "This is a bottle.");
-    scene.show(Some(stranger.clone()));
-    assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
-    assert_eq!(
-        space.read("name").unwrap(),
-        None,
-        "no name shown after no idea"
+    assert!(
+        (validity - 2.0).abs() < 1e-3,
+        "name is valid for 2 s, not {validity}"
+    );
+    assert_eq!(exchange(&td, &space, "What is this?"), "This is a dog.");
+    assert_eq!(exchange(&td, &space, "No, this is a cat."), "O.K.");
+    assert_eq!(exchange(&td, &space, "What is this?"), "This is a cat.");
+    let (name, validity) = shown_name(&space);
+    assert_eq!(name, Some(Value::Text("cat".into())));
+    assert!(
+        (validity - 2.0).abs() < 1e-3,
+        "name is valid for 2 s, not {validity}"
     );
 
-    // The wrong answer, the correction, and the right answer at once.
-    scene.show(Some(mug.clone()));
-    assert_eq!(exchange(&td, &space, "What is this?"), "This is a cup.");
-    assert_eq!(exchange(&td, &space, "No, this is a mug."), "O.K.");
-    assert_eq!(exchange(&td, &space, "What is this?"), "This is a mug.");
-    scene.show(Some(cup.clone()));
+    scene.show(Some(photo("coffee")));
+    assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
+    scene.show(Some(photo("motorcycle_left")));
+    assert_eq!(exchange(&td, &space, "this is a motorcycle"), "O.K.");
+
+    // Other views of what was taught.
+    for (view, answer) in [
+        ("cat-mirrored", "This is a cat."),
+        ("cup-cropped", "This is a cup."),
+        ("motorcycle_right", "This is a motorcycle."),
+    ] {
+        scene.show(Some(photo(view)));
+        assert_eq!(exchange(&td, &space, "what's this"), answer, "{view}");
+    }
+    scene.show(Some(photo("hubble_deep_field")));
+    assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
+    assert_eq!(shown_name(&space).0, None, "no name shown after no idea");
+
+    // An object never named: whatever it is taken for, the correction holds at once, on another view too.
+    scene.show(Some(photo("rocket")));
+    let before = exchange(&td, &space, "What is this?");
+    assert_ne!(before, "This is a rocket.");
+    assert_eq!(exchange(&td, &space, "No, this is a rocket."), "O.K.");
+    assert_eq!(exchange(&td, &space, "What is this?"), "This is a rocket.");
+    scene.show(Some(photo("rocket-rotated")));
+    assert_eq!(exchange(&td, &space, "What is this?"), "This is a rocket.");
+    scene.show(Some(photo("chelsea")));
     assert_eq!(
         exchange(&td, &space, "What is this?"),
-        "This is a cup.",
-        "the cup is still the cup"
+        "This is a cat.",
+        "the cat is still the cat"
     );
 
     // Killed without warning right after a teaching — while it is still speaking and holds the guard.
-    scene.show(Some(direction(4, DIM)));
+    scene.show(Some(photo("astronaut")));
     wait_idle(&space);
     let seq = dialogue_seq(&space);
     td.bb(&[
         "put",
         "text",
-        "It's a coffee pot.",
+        "It's an astronaut.",
         "--type",
         "text",
         "--validity",
@@ -94,26 +118,36 @@ fn teaches_asks_corrects_and_remembers_after_sigkill() {
         Some(Value::Bool(false)),
         "a restarted controller clears what the killed one left"
     );
-    for (features, answer) in [
-        (&cup, "This is a cup."),
-        (&bottle, "This is a bottle."),
-        (&mug, "This is a mug."),
-        (&direction(4, DIM), "This is a coffee pot."),
+    for (view, answer) in [
+        ("chelsea", "This is a cat."),
+        ("cat-mirrored", "This is a cat."),
+        ("coffee", "This is a cup."),
+        ("motorcycle_right", "This is a motorcycle."),
+        ("rocket-rotated", "This is a rocket."),
+        ("astronaut", "This is an astronaut."),
+        ("hubble_deep_field", "I have no idea."),
     ] {
-        scene.show(Some(features.clone()));
-        assert_eq!(exchange(&td, &space, "What is this?"), answer);
+        scene.show(Some(photo(view)));
+        assert_eq!(exchange(&td, &space, "What is this?"), answer, "{view}");
     }
-    scene.show(Some(stranger));
-    assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
 
     // Forgetting is saved too.
     assert_eq!(
-        exchange(&td, &space, "Forget the mug."),
-        "O.K. I have forgotten the mug."
+        exchange(&td, &space, "Forget the astronaut."),
+        "O.K. I have forgotten the astronaut."
+    );
+    assert_eq!(
+        exchange(&td, &space, "Forget the astronaut."),
+        "I do not know any astronaut."
     );
     controller.kill_hard();
     let mut controller = start_controller(&td, &space, &memory, &[]);
-    scene.show(Some(mug));
+    assert_ne!(
+        exchange(&td, &space, "What is this?"),
+        "This is an astronaut.",
+        "a forgotten name stays forgotten after a restart"
+    );
+    scene.show(Some(photo("coffee")));
     assert_eq!(exchange(&td, &space, "What is this?"), "This is a cup.");
 
     wait_idle(&space);
@@ -122,16 +156,16 @@ fn teaches_asks_corrects_and_remembers_after_sigkill() {
 }
 
 #[test]
-fn forget_all_on_start_empties_the_memory() {
+fn forget_all_on_start_and_by_voice_empties_the_memory() {
     let td = TestDomain::new("ctlforget");
     let _daemon = td.start_daemon();
     let space = observer(&td);
     let dir = scratch_dir("forget");
     let memory = dir.join("controller.mem");
     let scene = Scene::start(td.domain());
-    let cup = direction(11, DIM);
-    scene.show(Some(cup));
-    let mut controller = start_controller(&td, &space, &memory, &["--memory-kind", "paper"]);
+    scene.show(Some(photo("coffee")));
+    let paper = ["--memory-kind", "paper"];
+    let mut controller = start_controller(&td, &space, &memory, &paper);
     assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
     assert_eq!(exchange(&td, &space, "What is this?"), "This is a cup.");
     wait_idle(&space);
@@ -142,6 +176,24 @@ fn forget_all_on_start_empties_the_memory() {
         &memory,
         &["--memory-kind", "paper", "--forget-all"],
     );
+    assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
+    wait_idle(&space);
+    assert_eq!(controller.terminate(Duration::from_secs(10)), Some(0));
+
+    // "Forget everything" by voice, with the default memory; saved, so a restart knows nothing either.
+    let mut controller = start_controller(&td, &space, &memory, &[]);
+    assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
+    scene.show(Some(photo("chelsea")));
+    assert_eq!(exchange(&td, &space, "This is a cat."), "O.K.");
+    assert_eq!(exchange(&td, &space, "What is this?"), "This is a cat.");
+    assert_eq!(
+        exchange(&td, &space, "Forget everything."),
+        "O.K. I have forgotten everything."
+    );
+    assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
+    controller.kill_hard();
+    let mut controller = start_controller(&td, &space, &memory, &[]);
+    scene.show(Some(photo("coffee")));
     assert_eq!(exchange(&td, &space, "What is this?"), "I have no idea.");
     wait_idle(&space);
     assert_eq!(controller.terminate(Duration::from_secs(10)), Some(0));

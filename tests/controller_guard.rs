@@ -1,7 +1,8 @@
 //! "Not hearing itself": while the controller speaks, `audio` is held at priority 2 with no expiry, so a
 //! listener's priority-1 utterance is refused; `speaking` is true exactly while the reply plays; the guard is
 //! released about 0.5 s after the reply ended, and then the listener's writes are accepted again.
-//! Run with the real controller (`--voice none`: espeak-ng synthesizes the reply, the call lasts its length).
+//! Run with the real controller (`--voice none`: espeak-ng synthesizes the reply, the call lasts its length) on
+//! the features of a real photo (scikit-image's coffee cup, through the real `embed` binary).
 
 mod controller_support;
 
@@ -37,13 +38,17 @@ fn every_reply_is_guarded_and_the_guard_released_half_a_second_after() {
     let mut listener = space.payload_writer::<Audio>("audio").unwrap();
     let dir = scratch_dir("guard");
     let scene = Scene::start(td.domain());
-    scene.show(Some(direction(5, DIM)));
+    scene.show(Some(photo("coffee")));
     let mut controller = start_controller(&td, &space, &dir.join("controller.mem"), &[]);
 
     // "O.K.", "This is a cup." and "I cannot see anything." are all guarded.
     for (text, reply, view) in [
-        ("This is a cup.", "O.K.", Some(direction(5, DIM))),
-        ("What is this?", "This is a cup.", Some(direction(5, DIM))),
+        ("This is a cup.", "O.K.", Some(photo("coffee"))),
+        (
+            "What is this?",
+            "This is a cup.",
+            Some(photo("cup-cropped")),
+        ),
         ("What is this?", "I cannot see anything.", None),
     ] {
         scene.show(view);

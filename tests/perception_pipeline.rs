@@ -13,7 +13,8 @@ use blackboard::Space;
 use shared::payload::Features;
 use whatisthis::{json_line, TestDomain};
 
-const FETCH: &str = "run `scripts/fetch-models` to put the models and sample photos into the cache directory";
+const FETCH: &str =
+    "run `scripts/fetch-models` to put the models and sample photos into the cache directory";
 
 fn require(path: PathBuf) -> PathBuf {
     assert!(path.is_file(), "{} is missing: {FETCH}", path.display());
@@ -109,7 +110,10 @@ fn embed(td: &TestDomain, model: &str, image: &Path) -> Vec<f32> {
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
@@ -150,8 +154,14 @@ fn folder_camera_and_perception_give_the_embedding_of_each_frame() {
         );
         if i > 0 {
             let prev = &got[i - 1];
-            assert!(r.frame_seq > prev.frame_seq, "frame numbers advance: {prev:?} then {r:?}");
-            assert!(r.frame_captured_ns > prev.frame_captured_ns, "capture times advance");
+            assert!(
+                r.frame_seq > prev.frame_seq,
+                "frame numbers advance: {prev:?} then {r:?}"
+            );
+            assert!(
+                r.frame_captured_ns > prev.frame_captured_ns,
+                "capture times advance"
+            );
         }
         // Fresh: computed from a frame captured moments ago (generous for a loaded machine).
         let age = shared::clock::now_ns().saturating_sub(r.frame_captured_ns);
@@ -181,7 +191,9 @@ fn perception_survives_the_camera_and_the_daemon_going_away() {
     assert!(perception.alive(), "perception must outlive the camera");
     let mut camera = td.spawn_piped("camera", &camera_args);
     let after_camera = read_features(&space, 2, Duration::from_secs(30));
-    assert!(after_camera.iter().all(|r| r.values.iter().all(|v| v.is_finite())));
+    assert!(after_camera
+        .iter()
+        .all(|r| r.values.iter().all(|v| v.is_finite())));
 
     // The daemon is killed and restarted; neither agent is.
     daemon.kill_hard();
@@ -224,17 +236,26 @@ fn perception_refuses_bad_models_clearly() {
         &format!("path = \"/nonexistent/model.onnx\"\n{imagenet}dim = 384\n"),
         &[],
     );
-    assert!(missing.contains("not found") && missing.contains("fetch-models"), "{missing}");
+    assert!(
+        missing.contains("not found") && missing.contains("fetch-models"),
+        "{missing}"
+    );
 
     let corrupt_path = scratch.0.join("corrupt.onnx");
     std::fs::write(&corrupt_path, b"this is not an onnx model").unwrap();
     let corrupt = refused(
         &td,
         &scratch,
-        &format!("path = \"{}\"\n{imagenet}dim = 384\n", corrupt_path.display()),
+        &format!(
+            "path = \"{}\"\n{imagenet}dim = 384\n",
+            corrupt_path.display()
+        ),
         &[],
     );
-    assert!(corrupt.contains("corrupt") || corrupt.contains("cannot load"), "{corrupt}");
+    assert!(
+        corrupt.contains("corrupt") || corrupt.contains("cannot load"),
+        "{corrupt}"
+    );
 
     let wrong_dim = refused(
         &td,
@@ -242,7 +263,10 @@ fn perception_refuses_bad_models_clearly() {
         &format!("path = \"{}\"\n{imagenet}dim = 512\n", dinov2.display()),
         &[],
     );
-    assert!(wrong_dim.contains("512") && wrong_dim.contains("384"), "{wrong_dim}");
+    assert!(
+        wrong_dim.contains("512") && wrong_dim.contains("384"),
+        "{wrong_dim}"
+    );
 
     let no_runtime = refused(
         &td,

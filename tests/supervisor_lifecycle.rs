@@ -376,3 +376,53 @@ fn bad_input_gets_clear_messages() {
     assert_eq!(check.code, Some(1));
     assert!(check.stdout.contains("MISSING"), "{check:?}");
 }
+
+#[test]
+fn swapcheck_measures_a_swap_and_a_restart_without_disturbing_the_rest() {
+    let td = TestDomain::new("supswapchk");
+    let agents = format!(
+        "[[agent]]\nname = \"camera\"\nbinary = \"camera\"\nargs = [\"--source\", \"synthetic\", \"--fps\", \"20\"]\n\n{}{}",
+        writer("writer", "counter"),
+        writer("other", "other")
+    );
+    let cfg = process_set(&td, &agents);
+    let (_guard, out) = up(&td, &cfg);
+    assert_eq!(out.code, Some(0), "up: {out:?}");
+    wait_for(&td, "every agent connected", all_connected);
+    let out = td
+        .run(
+            "swapcheck",
+            &[
+                "--settle",
+                "1",
+                "--key",
+                "camera",
+                "--json",
+                "--action",
+                "swap camera=camera --source synthetic --fps 20 --size 320x240",
+                "--action",
+                "restart writer",
+            ],
+        )
+        .no_panic();
+    eprintln!("{}{}", out.stdout, out.stderr);
+    assert_eq!(out.code, Some(0), "{out:?}");
+    let r = json_line(out.stdout.lines().last().unwrap_or_default());
+    assert_eq!(r["ok"], true, "{r}");
+    let actions = r["actions"].as_array().unwrap();
+    assert_eq!(actions.len(), 2);
+    for a in actions {
+        assert_eq!(a["others_restarted"], serde_json::json!([]), "{a}");
+        let camera = &a["keys"][0];
+        assert_eq!(camera["key"], "camera");
+        assert!(camera["missed"].as_i64().is_some(), "{a}");
+        assert!(camera["writes_after"].as_u64().unwrap() > 0, "{a}");
+    }
+    let s = status(&td);
+    assert_eq!(agent(&s, "other")["restarts"], 0);
+    assert_eq!(agent(&s, "blackboardd")["restarts"], 0);
+    assert!(agent(&s, "camera")["command"]
+        .as_str()
+        .unwrap()
+        .contains("320x240"));
+}

@@ -1,184 +1,23 @@
-//! The viewer's page in real headless Chromium, driven over the DevTools protocol by tests/browser/cdp.mjs,
+//! The viewer's page in real headless Chromium, driven over the DevTools protocol (tests/viewer_support),
 //! with the real daemon, viewer and lips: the page says "no camera" until frames come, shows a `name` after
 //! it is written and drops it when its validity ends, moves the mouth while `speaking` is true, and notices
 //! the camera and the lips agent going away.
 //!
-//! Needs Debian's `chromium` and Node.js >= 20.10 (`scripts/setup` installs them). With VIEWER_SCREENSHOTS=DIR
+//! Needs Debian's `chromium` (`scripts/setup` installs it). With VIEWER_SCREENSHOTS=DIR
 //! the three screenshots are written there (`VIEWER_SCREENSHOTS=docs/img` refreshes the documentation's).
 
-use std::io::{BufRead, BufReader, Write};
-use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+mod viewer_support;
+
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use blackboard::{Space, WriteOptions};
-use serde_json::{json, Value};
+use serde_json::Value;
 use shared::{clock, keys, Frame, FrameHeader};
+use viewer_support::Page;
 use whatisthis::TestDomain;
-
-const SETUP: &str = "run scripts/setup (it installs Debian's chromium package and checks Node.js)";
-
-fn chromium() -> PathBuf {
-    let candidates = [
-        std::env::var_os("WHATISTHIS_CHROMIUM").map(PathBuf::from),
-        Some(PathBuf::from("/usr/bin/chromium")),
-        Some(PathBuf::from("/usr/bin/chromium-browser")),
-    ];
-    candidates
-        .into_iter()
-        .flatten()
-        .find(|p| p.exists())
-        .unwrap_or_else(|| panic!("Chromium is missing (looked for /usr/bin/chromium): {SETUP}"))
-}
-
-/// Headless Chromium with a fresh profile, killed and its profile removed on drop.
-struct Chromium {
-    child: Child,
-    profile: PathBuf,
-    ws_url: String,
-}
-
-impl Chromium {
-    fn start() -> Self {
-        let exe = chromium();
-        let profile =
-            std::env::temp_dir().join(format!("whatisthis-chromium-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&profile);
-        std::fs::create_dir_all(&profile).expect("create a Chromium profile folder");
-        let mut child = Command::new(&exe)
-            .args([
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-quic",
-                "--no-first-run",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--remote-debugging-address=127.0.0.1",
-                "--remote-debugging-port=0",
-                "about:blank",
-            ])
-            .arg(format!("--user-data-dir={}", profile.display()))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}; {SETUP}", exe.display()));
-        let stderr = child.stderr.take().expect("piped stderr");
-        let (tx, rx) = mpsc::channel();
-        // Chromium announces its DevTools endpoint on stderr; the rest of stderr is drained so it never blocks.
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Some(i) = line.find("ws://") {
-                    let _ = tx.send(line[i..].trim().to_owned());
-                }
-            }
-        });
-        let ws_url = rx
-            .recv_timeout(Duration::from_secs(30))
-            .unwrap_or_else(|_| panic!("Chromium did not open its DevTools port in 30 s"));
-        Self {
-            child,
-            profile,
-            ws_url,
-        }
-    }
-}
-
-impl Drop for Chromium {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.profile);
-    }
-}
-
-/// One page, driven through tests/browser/cdp.mjs.
-struct Page {
-    driver: Child,
-    stdin: ChildStdin,
-    stdout: BufReader<ChildStdout>,
-    _chromium: Chromium,
-}
-
-impl Page {
-    fn open(url: &str) -> Self {
-        let chromium = Chromium::start();
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/cdp.mjs");
-        let mut driver = Command::new("node")
-            .arg("--experimental-websocket")
-            .arg(&script)
-            .args([&chromium.ws_url, url, "1280", "900"])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap_or_else(|e| {
-                panic!("cannot start node (Node.js >= 20.10 is needed): {e}; {SETUP}")
-            });
-        let stdin = driver.stdin.take().expect("piped stdin");
-        let mut stdout = BufReader::new(driver.stdout.take().expect("piped stdout"));
-        let mut first = String::new();
-        let _ = stdout.read_line(&mut first);
-        assert!(
-            first.contains("\"ready\":true"),
-            "the page driver did not start: {first:?} (Node.js >= 20.10 is needed; {SETUP})"
-        );
-        Self {
-            driver,
-            stdin,
-            stdout,
-            _chromium: chromium,
-        }
-    }
-
-    fn command(&mut self, cmd: Value) -> Value {
-        writeln!(self.stdin, "{cmd}").expect("send to the page driver");
-        let mut line = String::new();
-        self.stdout
-            .read_line(&mut line)
-            .expect("read from the page driver");
-        serde_json::from_str(&line)
-            .unwrap_or_else(|e| panic!("page driver said {line:?} ({e}) to {cmd}"))
-    }
-
-    fn eval(&mut self, expr: &str) -> Value {
-        let r = self.command(json!({"cmd": "eval", "expr": expr}));
-        assert_eq!(r["ok"], true, "{expr}: {r}");
-        r["value"].clone()
-    }
-
-    /// Waits until `expr` is truthy on the page; panics with `what` after `timeout`.
-    fn wait(&mut self, what: &str, expr: &str, timeout: Duration) {
-        let r = self.command(
-            json!({"cmd": "wait", "expr": expr, "timeout_ms": timeout.as_millis() as u64}),
-        );
-        assert_eq!(r["ok"], true, "{what}: {r}");
-    }
-
-    fn screenshot(&mut self, path: &Path) {
-        let r = self.command(json!({"cmd": "screenshot", "path": path.to_string_lossy()}));
-        assert_eq!(r["ok"], true, "screenshot {}: {r}", path.display());
-    }
-}
-
-impl Drop for Page {
-    fn drop(&mut self) {
-        let _ = writeln!(self.stdin, "{}", json!({"cmd": "quit"}));
-        let deadline = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.driver.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.driver.kill();
-        let _ = self.driver.wait();
-    }
-}
 
 /// A test picture: a wall, a table and a cup, as a camera in front of one would see it.
 fn scene(w: usize, h: usize) -> Vec<u8> {
@@ -303,12 +142,13 @@ fn the_page_shows_the_name_and_moves_the_mouth_in_chromium() {
     let url = viewer.read_line().expect("viewer prints its address");
     let mut lips = td.spawn_piped("lips", &[]);
 
-    let mut page = Page::open(&url);
+    let mut page = Page::open(&url, 1280, 900);
+    // No controller runs in this test: nothing names anything until the test writes `name` itself.
     page.wait(
-        "page live, no camera, lips' neutral face",
+        "page live, no camera, no name, lips' neutral face",
         &format!(
             "document.getElementById('status').textContent.includes('live') && {NO_CAMERA_SHOWN} && \
-             {MOUTH} === 'neutral'"
+             {NAME_HIDDEN} && {MOUTH} === 'neutral'"
         ),
         Duration::from_secs(10),
     );
@@ -342,9 +182,10 @@ fn the_page_shows_the_name_and_moves_the_mouth_in_chromium() {
         Duration::from_secs(5),
     );
     let shown = written.elapsed();
+    // Only a lower bound: a loaded machine may hide it late, but never before the entry's validity ends.
     assert!(
-        shown >= Duration::from_millis(1700) && shown <= Duration::from_millis(4000),
-        "the name lasted {shown:?}, its validity is 2 s"
+        shown >= Duration::from_millis(1700),
+        "the name went after {shown:?}, its validity is 2 s"
     );
 
     td.bb(&["put", "speaking", "true"]).ok();

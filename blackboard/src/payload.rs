@@ -92,6 +92,12 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
             std::slice::from_raw_parts_mut(elems.as_mut_ptr().cast::<P::Elem>(), elems.len())
         };
         fill(&mut header, elems);
+        // The publish time is taken once the payload is complete, so latency measured from it is the transport's
+        // alone; when the content was made is the header's business (a frame's `captured_ns`).
+        let tag = PayloadTag {
+            written_ns: clock::now_ns(),
+            ..tag
+        };
         *P::tag_mut(&mut header) = tag;
         // SAFETY: as above, every element is a valid value.
         let mut sample = unsafe { sample.assume_init() };
@@ -202,7 +208,7 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
             (t.origin, t.seq)
         };
         if self.current.as_ref().map(tag_of) != Some(want) {
-            self.drain()?;
+            self.drain(want)?;
             if let Some(pos) = self.newer.iter().position(|s| tag_of(s) == want) {
                 // Samples before the accepted one can no longer become current.
                 self.newer.drain(..pos);
@@ -215,7 +221,10 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
         }
     }
 
-    fn drain(&mut self) -> Result<()> {
+    /// Receives pending samples until the one tagged `want` is in hand. It stops there: with several writers on
+    /// one key the channel hands out samples writer by writer, not in time order, so draining past the accepted
+    /// sample could push it out of the bounded queue behind other writers' refused ones.
+    fn drain(&mut self, want: (u64, u64)) -> Result<()> {
         loop {
             // Room for one more borrow before taking it; the oldest pending sample is the least likely to be accepted.
             if self.newer.len() >= KEEP_NEWER {
@@ -226,7 +235,14 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
                 .receive()
                 .map_err(ipc(format!("receive a sample of {}", self.key)))?
             {
-                Some(sample) => self.newer.push_back(sample),
+                Some(sample) => {
+                    let t = P::tag(sample.user_header());
+                    let found = (t.origin, t.seq) == want;
+                    self.newer.push_back(sample);
+                    if found {
+                        return Ok(());
+                    }
+                }
                 None => return Ok(()),
             }
         }

@@ -14,9 +14,12 @@ Usage:
     --input-name  model input to feed (default: the model's only input)
     --out     where to write the output: raw little-endian float32 in C order, or .npy when the name ends .npy
     --threads intra-op threads (default 1, so results do not depend on the machine's core count)
+    --optimization  onnxruntime graph optimisation: `disable` (default) or `all`. Float graphs give the same
+              numbers either way (within 1e-5); a quantised graph does not (`all` fuses its dynamic quantisation
+              into other kernels), so compare one with the optimisation the Rust side runs (`all`).
 
-Prints one line to stdout: "<output name> <shape, comma-separated> <out path>". The graph runs with all of
-onnxruntime's graph optimisations disabled, so the numbers are the plain float32 reference. Exits 1 with a
+Prints one line to stdout: "<output name> <shape, comma-separated> <out path>". By default the graph runs with
+all of onnxruntime's graph optimisations disabled, so the numbers are the plain float32 reference. Exits 1 with a
 message on bad input (missing file, size not matching --shape, unknown output name).
 """
 
@@ -65,6 +68,7 @@ def main() -> None:
     ap.add_argument("--input-name")
     ap.add_argument("--out", required=True)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--optimization", choices=["disable", "all"], default="disable")
     args = ap.parse_args()
 
     import onnxruntime as ort
@@ -73,7 +77,11 @@ def main() -> None:
         fail(f"model {args.model} not found (run scripts/fetch-models)")
     x = load_input(args.input, args.shape)
     opts = ort.SessionOptions()
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    opts.graph_optimization_level = (
+        ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        if args.optimization == "all"
+        else ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    )
     opts.intra_op_num_threads = max(1, args.threads)
     opts.inter_op_num_threads = 1
     try:

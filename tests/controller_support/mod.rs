@@ -1,11 +1,13 @@
-//! Shared by the `controller_*` tests: a scene process-side feature writer with distinct synthetic objects, the
-//! controller started as a real process, and one spoken exchange through `bb put text`.
+//! Shared by the `controller_*` tests: the features of real photos (scikit-image's, from the model cache, through
+//! the real `embed` binary — the vision code the perception agent runs), a process-side feature writer that
+//! "shows" one of them, the controller started as a real process, and one spoken exchange through `bb put text`.
 
 #![allow(dead_code)]
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -14,11 +16,103 @@ use shared::payload::FeatureHeader;
 use shared::{clock, Domain, Features, Value};
 use whatisthis::{Proc, TestDomain};
 
-/// The paper's feature dimension.
+/// The dimension of the default model's CLS feature (DINOv2 ViT-S/14).
 pub const DIM: usize = 384;
+/// The default vision model, the one the controller's memory is taught with here.
+pub const MODEL: &str = "dinov2-s14";
+/// A model with features of another dimension (1280), for the "model swapped" cases.
+pub const OTHER_MODEL: &str = "efficientnet-lite0";
 
-/// A fixed pseudo-random direction of `dim` floats for `seed`, scaled to the norm of a ViT CLS feature (≈ 60).
-/// Independent seeds give nearly orthogonal directions.
+/// The photos used (`$CACHE/images/skimage`, filled by `scripts/setup`), and the scenario's rendered views of
+/// them (`$CACHE/scenario/images`: step-03 is the cat mirrored, step-04 the cup cropped, step-09 the rocket
+/// rotated).
+const PHOTOS: &[&str] = &[
+    "images/skimage/chelsea.png",
+    "images/skimage/coffee.png",
+    "images/skimage/motorcycle_left.png",
+    "images/skimage/motorcycle_right.png",
+    "images/skimage/rocket.jpg",
+    "images/skimage/astronaut.png",
+    "images/skimage/hubble_deep_field.jpg",
+    "scenario/images/step-03.png",
+    "scenario/images/step-04.png",
+    "scenario/images/step-09.png",
+];
+
+/// The feature vector of a photo by its short name: `chelsea`, `coffee`, `motorcycle_left`,
+/// `motorcycle_right`, `rocket`, `astronaut`, `hubble_deep_field`, and the views `cat-mirrored`, `cup-cropped`,
+/// `rocket-rotated` — computed once per test binary by `embed --model dinov2-s14`.
+pub fn photo(name: &str) -> Vec<f32> {
+    static FEATURES: OnceLock<HashMap<String, Vec<f32>>> = OnceLock::new();
+    let all = FEATURES.get_or_init(|| embed(MODEL, PHOTOS));
+    let v = all
+        .get(name)
+        .unwrap_or_else(|| panic!("no photo {name:?} (have {:?})", all.keys()));
+    assert_eq!(v.len(), DIM, "{MODEL} gives {DIM}-d features");
+    v.clone()
+}
+
+/// The feature of a photo through [`OTHER_MODEL`] (1280-d): what the controller sees after a model swap.
+pub fn photo_other_model(name: &str) -> Vec<f32> {
+    static FEATURES: OnceLock<HashMap<String, Vec<f32>>> = OnceLock::new();
+    let all = FEATURES.get_or_init(|| embed(OTHER_MODEL, &["images/skimage/coffee.png"]));
+    all.get(name)
+        .unwrap_or_else(|| panic!("no photo {name:?} for {OTHER_MODEL}"))
+        .clone()
+}
+
+/// Runs the real `embed` binary on the cache files `relative` and returns the features by short name.
+fn embed(model: &str, relative: &[&str]) -> HashMap<String, Vec<f32>> {
+    let cache = shared::paths::cache_dir();
+    let paths: Vec<PathBuf> = relative.iter().map(|r| cache.join(r)).collect();
+    for p in &paths {
+        assert!(
+            p.exists(),
+            "{} is missing: run scripts/setup (it fetches the photos and renders the scenario)",
+            p.display()
+        );
+    }
+    let out = std::process::Command::new(whatisthis::bin("embed"))
+        .args(["--model", model, "--threads", "1"])
+        .args(&paths)
+        .output()
+        .expect("run embed");
+    assert!(
+        out.status.success(),
+        "embed --model {model} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut features = HashMap::new();
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let row = whatisthis::json_line(line);
+        let path = row["path"].as_str().expect("embed: path");
+        let values: Vec<f32> = row["values"]
+            .as_array()
+            .expect("embed: values")
+            .iter()
+            .map(|x| x.as_f64().expect("embed: a number") as f32)
+            .collect();
+        features.insert(short_name(path), values);
+    }
+    assert_eq!(features.len(), paths.len(), "embed gave one line per photo");
+    features
+}
+
+fn short_name(path: &str) -> String {
+    let file = Path::new(path)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(path);
+    match file {
+        "step-03" => "cat-mirrored",
+        "step-04" => "cup-cropped",
+        "step-09" => "rocket-rotated",
+        other => other,
+    }
+    .to_owned()
+}
+
+/// A fixed pseudo-random direction of `dim` floats for `seed`, of norm 1.
 pub fn direction(seed: u64, dim: usize) -> Vec<f32> {
     let mut state = seed
         .wrapping_mul(6364136223846793005)
@@ -30,21 +124,21 @@ pub fn direction(seed: u64, dim: usize) -> Vec<f32> {
         ((state >> 33) as f64 / (1u64 << 31) as f64) as f32 - 0.5
     };
     let v: Vec<f32> = (0..dim).map(|_| next() + next() + next()).collect();
-    scale_to(v, 60.0)
+    scale_to(v, 1.0)
 }
 
-/// `a·x + b·y`, rescaled to norm 60.
-pub fn mix(a: f32, x: &[f32], b: f32, y: &[f32]) -> Vec<f32> {
-    scale_to(x.iter().zip(y).map(|(p, q)| a * p + b * q).collect(), 60.0)
+fn norm(v: &[f32]) -> f32 {
+    v.iter().map(|x| x * x).sum::<f32>().sqrt()
 }
 
-fn scale_to(v: Vec<f32>, norm: f32) -> Vec<f32> {
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
-    v.into_iter().map(|x| x * norm / n).collect()
+fn scale_to(v: Vec<f32>, to: f32) -> Vec<f32> {
+    let n = norm(&v).max(1e-12);
+    v.into_iter().map(|x| x * to / n).collect()
 }
 
 /// A process-side "perception": writes the features of whatever is shown to `features` every 40 ms (validity
-/// 0.5 s), each frame with a little noise of its own like a real camera; nothing when nothing is shown.
+/// 0.5 s, as the perception agent does), each frame with a little noise of its own (1% of the feature's length)
+/// like the jitter of a real camera; nothing when nothing is shown.
 pub struct Scene {
     shown: Arc<Mutex<Option<Vec<f32>>>>,
     written: Arc<AtomicU64>,
@@ -74,9 +168,11 @@ impl Scene {
                 if let Some(v) = current {
                     frame += 1;
                     let noise = direction(1_000_000 + frame, v.len());
-                    let data: Vec<f32> = v.iter().zip(&noise).map(|(x, n)| x + 0.03 * n).collect();
+                    let jitter = 0.01 * norm(&v);
+                    let data: Vec<f32> =
+                        v.iter().zip(&noise).map(|(x, n)| x + jitter * n).collect();
                     let header =
-                        FeatureHeader::new(data.len() as u32, frame, clock::now_ns(), "synthetic");
+                        FeatureHeader::new(data.len() as u32, frame, clock::now_ns(), "photo");
                     let options = WriteOptions {
                         validity: Some(0.5),
                         priority: 1.0,

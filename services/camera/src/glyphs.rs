@@ -47,7 +47,16 @@ pub fn draw_text(out: &mut [u8], width: u32, height: u32, x: u32, y: u32, scale:
 
 /// Fills a rectangle, clipped to the frame.
 #[allow(clippy::too_many_arguments)]
-fn fill_rect(out: &mut [u8], width: u32, height: u32, x: u32, y: u32, w: u32, h: u32, rgb: [u8; 3]) {
+fn fill_rect(
+    out: &mut [u8],
+    width: u32,
+    height: u32,
+    x: u32,
+    y: u32,
+    w: u32,
+    h: u32,
+    rgb: [u8; 3],
+) {
     let x1 = x.saturating_add(w).min(width);
     let y1 = y.saturating_add(h).min(height);
     if x >= x1 || y >= y1 {

@@ -21,6 +21,7 @@ pub mod v4l;
 use std::fmt;
 use std::path::PathBuf;
 use std::str::FromStr;
+use std::time::Duration;
 
 pub use folder::FolderSource;
 pub use run::{run, RunOptions, RunReport};
@@ -57,9 +58,7 @@ impl FromStr for FrameSize {
 
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || format!("frame size {s:?} is not WIDTHxHEIGHT (e.g. 640x480)");
-        let (w, h) = s
-            .split_once(['x', 'X', '×'])
-            .ok_or_else(bad)?;
+        let (w, h) = s.split_once(['x', 'X', '×']).ok_or_else(bad)?;
         let width: u32 = w.trim().parse().map_err(|_| bad())?;
         let height: u32 = h.trim().parse().map_err(|_| bad())?;
         let side = 1..=Self::MAX_SIDE;
@@ -101,13 +100,13 @@ impl FromStr for SourceSpec {
         }
         if let Some(path) = s.strip_prefix("folder:") {
             if path.is_empty() {
-                return Err("camera source `folder:` needs a path (e.g. folder:./images)".to_owned());
+                return Err(
+                    "camera source `folder:` needs a path (e.g. folder:./images)".to_owned(),
+                );
             }
             return Ok(SourceSpec::Folder(PathBuf::from(path)));
         }
-        Err(format!(
-            "unknown camera source {s:?}; use {SOURCE_FORMS}"
-        ))
+        Err(format!("unknown camera source {s:?}; use {SOURCE_FORMS}"))
     }
 }
 
@@ -169,6 +168,9 @@ pub enum SourceError {
     /// The source came to its end (`--once`).
     #[error("the source has no more frames")]
     Exhausted,
+    /// `--hold` was given for a source that is not a folder.
+    #[error("--hold applies to `folder:PATH` sources only, not to `{0}`")]
+    HoldNeedsFolder(String),
 }
 
 /// Where frames come from.
@@ -189,16 +191,27 @@ pub trait FrameSource {
 }
 
 /// Opens the source `spec` producing frames of `size`. With `once`, a folder plays each image once and a
-/// device or pattern gives one frame.
+/// device or pattern gives one frame. `hold` shows each image of a folder for that long instead of one frame
+/// (see [`FolderSource::with_hold`]); other sources refuse it.
 pub fn open(
     spec: &SourceSpec,
     size: FrameSize,
     fps: f64,
     once: bool,
+    hold: Option<Duration>,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
+    if hold.is_some() && !matches!(spec, SourceSpec::Folder(_)) {
+        return Err(SourceError::HoldNeedsFolder(spec.to_string()));
+    }
     Ok(match spec {
         SourceSpec::V4l(index) => Box::new(V4lSource::open(*index, size, fps)?),
-        SourceSpec::Folder(path) => Box::new(FolderSource::open(path, size, !once)?),
+        SourceSpec::Folder(path) => {
+            let source = FolderSource::open(path, size, !once)?;
+            Box::new(match hold {
+                Some(hold) => source.with_hold(hold),
+                None => source,
+            })
+        }
         SourceSpec::Synthetic => Box::new(SyntheticSource::new(size)),
     })
 }
@@ -231,7 +244,10 @@ mod tests {
             Ok(SourceSpec::Folder(PathBuf::from("/a b")))
         );
         let err = "webcam".parse::<SourceSpec>().unwrap_err();
-        assert!(err.contains("folder:PATH") && err.contains("synthetic"), "{err}");
+        assert!(
+            err.contains("folder:PATH") && err.contains("synthetic"),
+            "{err}"
+        );
         assert!("v4l:x".parse::<SourceSpec>().is_err());
         assert!("folder:".parse::<SourceSpec>().is_err());
     }

@@ -37,6 +37,10 @@ struct Args {
     /// Play a folder's images once (a device or the pattern: one frame), then exit.
     #[arg(long)]
     once: bool,
+    /// With a folder: show each image for SECONDS (frames still come at --fps, repeating it), counted from the
+    /// first frame, so image k is on from k·SECONDS to (k+1)·SECONDS. Default: the next image every frame.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_hold)]
+    hold: Option<f64>,
     /// Stop after this many frames.
     #[arg(long, value_name = "N")]
     frames: Option<u64>,
@@ -46,6 +50,15 @@ struct Args {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long)]
     domain: Option<String>,
+}
+
+fn parse_hold(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.001..=86_400.0).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "{s:?} is not a number of seconds in [0.001, 86400]"
+        )),
+    }
 }
 
 fn main() -> ExitCode {
@@ -63,7 +76,8 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> anyhow::Result<()> {
     let domain = shared::Domain::resolve(args.domain.as_deref())?;
     // The source first: a missing device or an empty folder is reported without waiting for the daemon.
-    let mut source = camera::open(&args.source, args.size, args.fps, args.once)?;
+    let hold = args.hold.map(Duration::from_secs_f64);
+    let mut source = camera::open(&args.source, args.size, args.fps, args.once, hold)?;
     let max_frames = match (&args.source, args.once) {
         (SourceSpec::Folder(_), _) | (_, false) => args.frames,
         (_, true) => Some(1),

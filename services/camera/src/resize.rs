@@ -27,13 +27,26 @@ impl FrameResizer {
 
     /// Writes `rgb` (`width × height`) into `out` (the frame size). An image already of the frame size is copied
     /// exactly, so a replayed folder of frame-sized images reaches perception bit for bit.
-    pub fn fit(&mut self, rgb: &[u8], width: u32, height: u32, out: &mut [u8]) -> Result<(), String> {
+    pub fn fit(
+        &mut self,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        out: &mut [u8],
+    ) -> Result<(), String> {
         let want = self.size.bytes();
         if out.len() != want {
-            return Err(format!("destination holds {} bytes, a {} frame needs {want}", out.len(), self.size));
+            return Err(format!(
+                "destination holds {} bytes, a {} frame needs {want}",
+                out.len(),
+                self.size
+            ));
         }
         if rgb.len() != width as usize * height as usize * 3 {
-            return Err(format!("{width}x{height} RGB image with {} bytes", rgb.len()));
+            return Err(format!(
+                "{width}x{height} RGB image with {} bytes",
+                rgb.len()
+            ));
         }
         if (width, height) == (self.size.width, self.size.height) {
             out.copy_from_slice(rgb);
@@ -54,7 +67,10 @@ mod tests {
 
     #[test]
     fn same_size_is_copied_and_other_sizes_fill_the_frame() {
-        let size = FrameSize { width: 4, height: 2 };
+        let size = FrameSize {
+            width: 4,
+            height: 2,
+        };
         let mut r = FrameResizer::new(size);
         let src: Vec<u8> = (0..24).collect();
         let mut out = vec![0u8; 24];

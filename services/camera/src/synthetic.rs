@@ -1,6 +1,7 @@
 //! A moving test pattern: diagonal colour bands that shift with every frame, with the frame number and the
-//! capture time (ms on the monotonic clock) stamped in the top-left corner as block digits. Cheap enough to
-//! draw at 30 fps into 8 MB frames: each row is one copy out of a precomputed band.
+//! capture time (ms on the monotonic clock) stamped in the top-left corner as block digits (frames under 28
+//! pixels tall show the bands only). Cheap enough to draw at 30 fps into 8 MB frames: each row is one copy out
+//! of a precomputed band.
 
 use crate::glyphs::{self, CELL_H};
 use crate::{FrameSize, FrameSource, SourceError};
@@ -59,9 +60,22 @@ impl FrameSource for SyntheticSource {
         }
         let scale = (h / 120).max(1);
         let line = (CELL_H + 1) * scale;
+        // The stamps would cover a tiny frame entirely and make consecutive frames identical; there the moving
+        // bands alone tell frames apart.
+        if h < 4 * line {
+            return;
+        }
         glyphs::draw_text(out, w, h, 0, 0, scale, &format!("{:08}", self.frame_seq));
         let ms = self.captured_ns / 1_000_000;
-        glyphs::draw_text(out, w, h, 0, line, scale, &format!("{:09}", ms % 1_000_000_000));
+        glyphs::draw_text(
+            out,
+            w,
+            h,
+            0,
+            line,
+            scale,
+            &format!("{:09}", ms % 1_000_000_000),
+        );
     }
 
     fn describe(&self) -> String {
@@ -83,7 +97,10 @@ mod tests {
     #[test]
     fn frames_differ_and_every_size_works() {
         for (w, h) in [(16, 16), (1, 1), (640, 480), (17, 3)] {
-            let mut s = SyntheticSource::new(FrameSize { width: w, height: h });
+            let mut s = SyntheticSource::new(FrameSize {
+                width: w,
+                height: h,
+            });
             let a = frame(&mut s, 1);
             let b = frame(&mut s, 2);
             assert_eq!(a.len(), (w * h * 3) as usize);
@@ -95,13 +112,19 @@ mod tests {
 
     #[test]
     fn the_bands_move() {
-        let size = FrameSize { width: 640, height: 480 };
+        let size = FrameSize {
+            width: 640,
+            height: 480,
+        };
         let mut s = SyntheticSource::new(size);
         let a = frame(&mut s, 1);
         let b = frame(&mut s, 2);
         // Below the text, row y of frame 2 is row y - SPEED of frame 1.
         let stride = 640 * 3;
         let y = 200;
-        assert_eq!(&b[y * stride..(y + 1) * stride], &a[(y - SPEED as usize) * stride..(y - SPEED as usize + 1) * stride]);
+        assert_eq!(
+            &b[y * stride..(y + 1) * stride],
+            &a[(y - SPEED as usize) * stride..(y - SPEED as usize + 1) * stride]
+        );
     }
 }

@@ -36,12 +36,9 @@ impl V4lSource {
             rate,
         );
         let request = RequestedFormat::new::<RgbFormat>(RequestedFormatType::Closest(wanted));
-        let mut camera = Camera::with_backend(
-            CameraIndex::Index(index),
-            request,
-            ApiBackend::Video4Linux,
-        )
-        .map_err(|e| no_device(e.to_string()))?;
+        let mut camera =
+            Camera::with_backend(CameraIndex::Index(index), request, ApiBackend::Video4Linux)
+                .map_err(|e| no_device(e.to_string()))?;
         camera
             .open_stream()
             .map_err(|e| no_device(format!("cannot start streaming: {e}")))?;

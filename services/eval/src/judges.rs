@@ -23,7 +23,9 @@ pub enum MemoryChoice {
     Paper,
     /// Plain cosine 1-nearest-neighbour.
     OneNn,
-    /// Our memory with `centre = true` (subtract the mean of the stored keys).
+    /// Our memory without whitening (plain cosine on the features as they are).
+    DefaultPlain,
+    /// Our memory with `centre = true` and no whitening (subtract the mean of the stored keys).
     DefaultCentre,
     /// The paper's memory with φ = 0.1 (its later version: 32 names).
     PaperPhi01,
@@ -41,10 +43,11 @@ pub enum MemoryChoice {
 
 impl MemoryChoice {
     /// All choices, in report order.
-    pub const ALL: [MemoryChoice; 10] = [
+    pub const ALL: [MemoryChoice; 11] = [
         MemoryChoice::Default,
         MemoryChoice::Paper,
         MemoryChoice::OneNn,
+        MemoryChoice::DefaultPlain,
         MemoryChoice::DefaultCentre,
         MemoryChoice::PaperPhi01,
         MemoryChoice::DefaultSqrt,
@@ -60,6 +63,7 @@ impl MemoryChoice {
             MemoryChoice::Default => "default",
             MemoryChoice::Paper => "paper",
             MemoryChoice::OneNn => "1nn",
+            MemoryChoice::DefaultPlain => "default-plain",
             MemoryChoice::DefaultCentre => "default-centre",
             MemoryChoice::PaperPhi01 => "paper-phi0.1",
             MemoryChoice::DefaultSqrt => "default-sqrt",
@@ -81,10 +85,15 @@ impl MemoryChoice {
     /// What it is, for the report.
     pub fn describe(self) -> &'static str {
         match self {
-            MemoryChoice::Default => "memory crate `default` (cosine, adaptive no-idea threshold α = 0.05)",
+            MemoryChoice::Default => {
+                "memory crate `default` (cosine after shrinkage whitening λ = 0.5, adaptive no-idea threshold α = 0.05)"
+            }
+            MemoryChoice::DefaultPlain => "memory crate `default` with `whiten` off (plain cosine)",
             MemoryChoice::Paper => "memory crate `paper` (φ = 0.2, no threshold: 16 names decodable)",
             MemoryChoice::OneNn => "plain cosine 1-nearest-neighbour, never says no idea",
-            MemoryChoice::DefaultCentre => "memory crate `default` with `centre = true`",
+            MemoryChoice::DefaultCentre => {
+                "memory crate `default` with `whiten` off and `centre = true`"
+            }
             MemoryChoice::PaperPhi01 => "memory crate `paper` with φ = 0.1 (32 names decodable)",
             MemoryChoice::DefaultSqrt => {
                 "prototype: `default` on signed square roots of the features, sign(x)·√|x|"
@@ -126,8 +135,13 @@ impl MemoryChoice {
                 let memory = MemoryConfig::Default(CosineConfig::default()).build_empty(dim)?;
                 return Ok(Box::new(SignedSqrt(Crate::new(memory))));
             }
+            MemoryChoice::DefaultPlain => MemoryConfig::Default(CosineConfig {
+                whiten: None,
+                ..CosineConfig::default()
+            }),
             MemoryChoice::DefaultCentre => MemoryConfig::Default(CosineConfig {
                 centre: true,
+                whiten: None,
                 ..CosineConfig::default()
             }),
             MemoryChoice::Paper => MemoryConfig::Paper(PaperConfig::default()),

@@ -31,7 +31,12 @@ impl Echo {
 
     fn list(&self) -> Vec<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(&self.dir)
-            .map(|d| d.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "wav")).collect())
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.extension().is_some_and(|x| x == "wav"))
+                    .collect()
+            })
             .unwrap_or_default();
         v.sort();
         v
@@ -39,7 +44,10 @@ impl Echo {
 
     /// Adds whatever the robot is saying to `chunk` (saturating, as two sounds add in the air).
     pub fn mix_into(&mut self, chunk: &mut [i16]) {
-        if self.last_scan.is_none_or(|t| t.elapsed() >= Duration::from_millis(50)) {
+        if self
+            .last_scan
+            .is_none_or(|t| t.elapsed() >= Duration::from_millis(50))
+        {
             self.last_scan = Some(Instant::now());
             for p in self.list() {
                 if self.seen.insert(p.clone()) {

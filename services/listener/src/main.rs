@@ -120,10 +120,22 @@ fn publish(
 ) -> anyhow::Result<()> {
     let now = clock::now_ns();
     let ago = |sample: u64| (position.saturating_sub(sample) as f64 / rate * 1e9) as u64;
-    let header = AudioHeader::new(16_000, now.saturating_sub(ago(u.start_sample)), now.saturating_sub(ago(u.speech_end_sample)));
+    let header = AudioHeader::new(
+        16_000,
+        now.saturating_sub(ago(u.start_sample)),
+        now.saturating_sub(ago(u.speech_end_sample)),
+    );
     match writer.write_slice(header, &u.samples, options) {
         Ok(WriteOutcome::Accepted { .. }) => {
-            tracing::info!("utterance of {:.2} s written{}", u.duration_s(), if u.truncated { " (cut at the maximum length)" } else { "" });
+            tracing::info!(
+                "utterance of {:.2} s written{}",
+                u.duration_s(),
+                if u.truncated {
+                    " (cut at the maximum length)"
+                } else {
+                    ""
+                }
+            );
         }
         Ok(WriteOutcome::Refused { held_priority, .. }) => {
             tracing::info!(

@@ -9,14 +9,22 @@
 //!   memory's own sample of "a different object"; modelling it as a normal distribution N(μ, σ) (robustly: median
 //!   and scaled median absolute deviation), an unknown
 //!   object's best similarity over m names stays below μ + z·σ with probability 1 − α when
-//!   z = Φ⁻¹((1 − α)^(1/m)). Below that the answer is no idea. So the threshold follows the backbone, the
+//!   z = Φ⁻¹((1 − α)^(1/m)), capped at (1 + μ)/2 so a few names cannot lift it past a new view of a taught
+//!   object. Below that the answer is no idea. So the threshold follows the backbone, the
 //!   feature normalisation and the number of names, with one setting α (the accepted rate of unknown objects
 //!   named wrongly), instead of a constant tuned for one model.
+//! - Whitening (`whiten = λ`, on by default): once two names are known, features are compared after a
+//!   shrinkage whitening estimated from the stored keys (see [`crate::whiten`]), which damps the few directions
+//!   that dominate every feature of a backbone; it subsumes centring. The no-idea threshold is then calibrated
+//!   out of sample, leaving one name out at a time (the whitening fitted without it, its keys asked against
+//!   the others'), since keys compared in a transform fitted on themselves look more different from each
+//!   other than a new object looks from them.
 //! - Corrections add the new key like a teaching, and remove keys of other names that are near duplicates of
 //!   it (similarity ≥ `duplicate_similarity`): the same view cannot be two things, and the user's latest word
 //!   wins. Keys of other names further away stay; the new key is nearer to the corrected view than any of
 //!   them, so the correction holds at once without erasing another object taught from a similar view.
 
+use crate::whiten::{Whitening, FIT_SAMPLE};
 use crate::{kernel, Answer, AssociationMemory, Associations, MemoryError, MemoryKind, NoIdea};
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
@@ -51,6 +59,8 @@ pub struct CosineConfig {
     pub no_idea: NoIdeaRule,
     /// A teaching or correction removes keys of other names at least this similar to the new key.
     pub duplicate_similarity: f32,
+    /// Shrinkage λ of the whitening estimated from the stored keys (0 < λ ≤ 1; `None`: no whitening).
+    pub whiten: Option<f32>,
 }
 
 impl Default for CosineConfig {
@@ -62,6 +72,7 @@ impl Default for CosineConfig {
                 floor: 0.0,
             },
             duplicate_similarity: 0.98,
+            whiten: Some(0.5),
         }
     }
 }
@@ -69,6 +80,8 @@ impl Default for CosineConfig {
 /// Keys of different names sampled for the adaptive threshold: enough pairs (≈ 32,000) for a stable mean
 /// and deviation, few enough to cost a few milliseconds at any memory size.
 const THRESHOLD_SAMPLE: usize = 256;
+/// With whitening, at most this many names are left out in turn to calibrate the threshold.
+const CALIBRATION_NAMES: usize = 12;
 
 /// What is computed from the stored keys, once after every change.
 #[derive(Debug, Clone)]
@@ -79,6 +92,8 @@ struct Derived {
     rows: Vec<f32>,
     /// The current no-idea threshold on cosine similarity.
     threshold: f32,
+    /// The whitening in use (replaces the centre), once two names are known.
+    whitening: Option<Whitening>,
 }
 
 /// Our memory; see the module documentation.
@@ -121,7 +136,8 @@ impl CosineMemory {
     /// After one key was appended: without centring, appends its normalised row and updates the threshold
     /// (milliseconds at any size) instead of deriving everything again on the next question.
     fn extend_or_reset(&mut self, feature: &[f32]) {
-        let Some(derived) = self.derived.get_mut().filter(|_| !self.config.centre) else {
+        let incremental = !self.config.centre && self.config.whiten.is_none();
+        let Some(derived) = self.derived.get_mut().filter(|_| incremental) else {
             self.changed();
             return;
         };
@@ -172,11 +188,52 @@ fn check_config(config: &CosineConfig) -> Result<(), MemoryError> {
             floor,
         } if false_accept > 0.0 && false_accept < 1.0 && floor.is_finite() => Ok(()),
         NoIdeaRule::Adaptive { .. } => bad("false_accept must be between 0 and 1 and floor finite"),
+    }?;
+    match config.whiten {
+        Some(l) if !(l > 0.0 && l <= 1.0) => bad("whiten (the shrinkage) must be in (0, 1]"),
+        _ => Ok(()),
     }
+}
+
+/// Indices of at most `max` of `of`, spread evenly.
+fn spread(of: &[usize], max: usize) -> Vec<usize> {
+    if of.len() <= max {
+        return of.to_vec();
+    }
+    (0..max).map(|t| of[t * of.len() / max]).collect()
+}
+
+fn fit_whitening(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Whitening> {
+    let sample = spread(keys, FIT_SAMPLE);
+    Whitening::fit(sample.iter().map(|&j| set.key(j)), set.dim(), shrinkage)
+}
+
+fn unit_of(mut v: Vec<f32>) -> Vec<f32> {
+    let norm = kernel::dot(&v, &v).sqrt();
+    let scale = if norm > 0.0 && norm.is_finite() { 1.0 / norm } else { 0.0 };
+    v.iter_mut().for_each(|x| *x *= scale);
+    v
 }
 
 fn derive(config: &CosineConfig, set: &Associations) -> Derived {
     let dim = set.dim();
+    if let Some(shrinkage) = config.whiten.filter(|_| set.vocabulary().len() >= 2) {
+        let all: Vec<usize> = (0..set.len()).collect();
+        if let Some(whitening) = fit_whitening(set, &all, shrinkage) {
+            let mut rows = Vec::with_capacity(set.len() * dim);
+            for j in 0..set.len() {
+                rows.extend(unit_of(whitening.apply(set.key(j))));
+            }
+            let mut derived = Derived {
+                centre: vec![0f32; dim],
+                rows,
+                threshold: f32::NEG_INFINITY,
+                whitening: Some(whitening),
+            };
+            derived.threshold = threshold(config, &derived, set);
+            return derived;
+        }
+    }
     let mut centre = vec![0f32; dim];
     if config.centre && set.vocabulary().len() >= 2 {
         let mut sum = vec![0f64; dim];
@@ -202,6 +259,7 @@ fn derive(config: &CosineConfig, set: &Associations) -> Derived {
         centre,
         rows,
         threshold: f32::NEG_INFINITY,
+        whitening: None,
     };
     derived.threshold = threshold(config, &derived, set);
     derived
@@ -214,7 +272,15 @@ fn threshold(config: &CosineConfig, derived: &Derived, set: &Associations) -> f3
         NoIdeaRule::Adaptive {
             false_accept,
             floor,
-        } => adaptive_threshold(derived, set, false_accept as f64).map_or(floor, |t| t.max(floor)),
+        } => {
+            let t = match (&derived.whitening, config.whiten) {
+                (Some(_), Some(shrinkage)) if set.vocabulary().len() >= 4 => {
+                    leave_one_out_threshold(set, shrinkage, false_accept as f64)
+                }
+                _ => adaptive_threshold(derived, set, false_accept as f64),
+            };
+            t.map_or(floor, |t| t.max(floor))
+        }
     }
 }
 
@@ -286,6 +352,39 @@ fn adaptive_threshold(derived: &Derived, set: &Associations, false_accept: f64) 
             }
         }
     }
+    tail_threshold(sims, names, false_accept)
+}
+
+/// The adaptive threshold with whitening, out of sample: in turn, each of up to [`CALIBRATION_NAMES`] names is
+/// left out, the whitening is fitted on the (sampled) keys of the others, and the left-out name's keys are
+/// asked against theirs — exactly "an object never taught against this memory", one name smaller.
+fn leave_one_out_threshold(set: &Associations, shrinkage: f32, false_accept: f64) -> Option<f32> {
+    let labels = set.labels();
+    let names = set.vocabulary().len();
+    let all_names: Vec<usize> = (0..names).collect();
+    let mut sims = Vec::new();
+    for left_out in spread(&all_names, CALIBRATION_NAMES) {
+        let (asked, stored): (Vec<usize>, Vec<usize>) =
+            (0..set.len()).partition(|&j| labels[j] as usize == left_out);
+        let Some(whitening) = fit_whitening(set, &stored, shrinkage) else {
+            continue;
+        };
+        let rows: Vec<Vec<f32>> = spread(&stored, FIT_SAMPLE)
+            .iter()
+            .map(|&j| unit_of(whitening.apply(set.key(j))))
+            .collect();
+        for q in spread(&asked, 4) {
+            let q = unit_of(whitening.apply(set.key(q)));
+            sims.extend(rows.iter().map(|r| kernel::dot(r, &q) as f64));
+        }
+    }
+    // After whitening, what keys of one name share is damped and what is left of each is mostly its own: an
+    // unknown object's best similarity is the best of about as many draws as there are keys.
+    tail_threshold(sims, set.len().max(names), false_accept)
+}
+
+/// μ + z·σ (median and scaled MAD of `sims`) for the best of `names` draws, capped; `None` without samples.
+fn tail_threshold(mut sims: Vec<f64>, names: usize, false_accept: f64) -> Option<f32> {
     if sims.is_empty() {
         return None;
     }
@@ -297,7 +396,12 @@ fn adaptive_threshold(derived: &Derived, set: &Associations, false_accept: f64) 
     // cancellation for large m.
     let tail = -((1.0 - false_accept).ln() / names as f64).exp_m1();
     let z = -normal_quantile(tail);
-    Some((median + z * sd) as f32)
+    // With a handful of names the sample is a few pairs and its spread says little (three names give three
+    // pairs, and μ + z·σ came out at 0.99, refusing even a mirrored view of a taught object). A new view of a
+    // taught object is taken to be nearer its key than halfway from "a different object" (μ) to "the same
+    // image" (1): the threshold never goes above that midpoint.
+    let ceiling = (median + 1.0) / 2.0;
+    Some((median + z * sd).min(ceiling) as f32)
 }
 
 fn median_of(values: &mut [f64]) -> f64 {
@@ -362,13 +466,16 @@ fn normal_quantile(p: f64) -> f64 {
     }
 }
 
-/// The feature as the memory compares it: centred and L2-normalised.
+/// The feature as the memory compares it: whitened or centred, and L2-normalised.
 fn project(derived: &Derived, feature: &[f32]) -> Result<Vec<f32>, MemoryError> {
-    let mut unit: Vec<f32> = feature
-        .iter()
-        .zip(&derived.centre)
-        .map(|(x, c)| x - c)
-        .collect();
+    let mut unit: Vec<f32> = match &derived.whitening {
+        Some(w) => w.apply(feature),
+        None => feature
+            .iter()
+            .zip(&derived.centre)
+            .map(|(x, c)| x - c)
+            .collect(),
+    };
     let norm = kernel::dot(&unit, &unit).sqrt();
     if !(norm > 0.0 && norm.is_finite()) {
         return Err(MemoryError::ZeroFeature);

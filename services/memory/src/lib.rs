@@ -17,6 +17,7 @@ mod cosine;
 mod kernel;
 mod paper;
 mod store;
+mod whiten;
 
 pub use associations::{Associations, MAX_NAME_BYTES};
 pub use cosine::{CosineConfig, CosineMemory, NoIdeaRule};

@@ -236,7 +236,8 @@ impl Perceiver {
             width: header.width,
             height: header.height,
         };
-        let result = check_header(header, pixels).and_then(|()| self.embedder.embed_into(frame, out));
+        let result =
+            check_header(header, pixels).and_then(|()| self.embedder.embed_into(frame, out));
         let took = started.elapsed();
         match result {
             Ok(()) => {

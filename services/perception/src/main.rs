@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use perception::{PerceptionOptions, Perceiver};
+use perception::{Perceiver, PerceptionOptions};
 use vision::{FeatureSelect, RgbFrame, RgbImage};
 
 /// The perception agent: newest camera frame in, feature vector out.
@@ -92,7 +92,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
         return bench(args, &mut embedder, n);
     }
     let domain = shared::Domain::resolve(args.domain.as_deref())?;
-    let space = match blackboard::Space::builder("perception").domain(domain).open() {
+    let space = match blackboard::Space::builder("perception")
+        .domain(domain)
+        .open()
+    {
         Ok(space) => space,
         Err(blackboard::Error::Interrupted) => return Ok(()),
         Err(e) => return Err(e).context("cannot connect to the blackboard"),
@@ -128,9 +131,7 @@ fn bench(args: &Args, embedder: &mut vision::Embedder, n: usize) -> anyhow::Resu
         height: image.height,
     };
     let t = perception::bench::time_model(embedder, frame, n)?;
-    let summary = |s: perception::bench::Summary| {
-        serde_json::json!({"p50_ms": s.p50, "p90_ms": s.p90, "mean_ms": s.mean, "min_ms": s.min})
-    };
+    let summary = |s: perception::bench::Summary| serde_json::json!({"p50_ms": s.p50, "p90_ms": s.p90, "mean_ms": s.mean, "min_ms": s.min});
     println!(
         "{}",
         serde_json::json!({

@@ -9,7 +9,8 @@
 //!
 //! A listener agent is [`source::open`] then [`vad::Segmenter::push`] on each chunk, writing every utterance
 //! it returns; a transcriber agent is [`transcriber::Transcriber::transcribe`] on each utterance it is given;
-//! the controller holds `speaking` around [`voice::Voice::speak`].
+//! the controller holds the listener guard around [`voice::Voice::speak_with`] and sets `speaking` from its
+//! start callback until it returns.
 //!
 //! This crate must never talk to the blackboard, spawn agents or keep global state beyond whisper.cpp's log
 //! hook: it turns sound into utterances and text, and text into sound.

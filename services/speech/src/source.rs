@@ -51,7 +51,7 @@ impl FromStr for SourceSpec {
                     .map(PathBuf::from)
                     .collect();
                 if paths.is_empty() {
-                    return Err(bad("`wav:` needs at least one path"));
+                    return Err(bad("`wav:` needs at least one path: `wav:PATH[,PATH...]`"));
                 }
                 Ok(Self::Wav(paths))
             }

@@ -82,6 +82,8 @@ pub struct TranscriberConfig {
     /// (`Ok(None)`): Whisper turns silence into hallucinated words ("you"), and its no-speech probability
     /// does not flag it with a shortened window.
     pub min_peak_rms: f64,
+    /// Beam width of the decoder; 1 decodes greedily.
+    pub beam_size: u32,
 }
 
 impl Default for TranscriberConfig {
@@ -94,6 +96,7 @@ impl Default for TranscriberConfig {
             min_audio_s: 0.15,
             flash_attn: false,
             min_peak_rms: 100.0,
+            beam_size: 1,
         }
     }
 }
@@ -173,6 +176,12 @@ impl std::fmt::Debug for Transcriber {
 impl Transcriber {
     /// Validates and loads the model and allocates whisper.cpp's state.
     pub fn load(config: TranscriberConfig) -> Result<Self, TranscribeError> {
+        if !(1..=16).contains(&config.beam_size) {
+            return Err(TranscribeError::BadConfig(format!(
+                "beam_size must be 1..=16, got {}",
+                config.beam_size
+            )));
+        }
         if config.threads == 0 || config.threads > 256 {
             return Err(TranscribeError::BadConfig(format!(
                 "threads must be 1..=256, got {}",
@@ -258,7 +267,15 @@ impl Transcriber {
             .config
             .audio_ctx
             .positions(samples.len(), self.info.n_audio_ctx);
-        let mut params = FullParams::new(SamplingStrategy::Greedy { best_of: 1 });
+        let strategy = if self.config.beam_size > 1 {
+            SamplingStrategy::BeamSearch {
+                beam_size: self.config.beam_size as i32,
+                patience: -1.0,
+            }
+        } else {
+            SamplingStrategy::Greedy { best_of: 1 }
+        };
+        let mut params = FullParams::new(strategy);
         params.set_n_threads(self.config.threads as i32);
         params.set_language(Some(&self.config.language));
         params.set_translate(false);

@@ -1,8 +1,9 @@
 //! The robot's voice: espeak-ng synthesis played on the default output device.
 //!
 //! [`Voice::speak`] returns only when the sound has finished playing (the device's own output latency
-//! included), so a caller can hold `speaking = true` around the call and the listener guard for exactly that
-//! long. Without a usable output device the sound goes to the configured [`Fallback`] instead — written to a wav
+//! included), so a caller can hold the listener guard around the call. [`Voice::speak_with`] also calls back at
+//! the moment the sound starts to be heard (after synthesis and the device's latency), so a caller that sets
+//! `speaking = true` in the callback and `false` on return has it true exactly while the sound plays. Without a usable output device the sound goes to the configured [`Fallback`] instead — written to a wav
 //! file in a directory, or discarded — with a log line saying which, and the call still blocks for the sound's
 //! duration (configurable), so the rest of the system behaves the same with or without speakers.
 
@@ -76,6 +77,8 @@ pub struct SpeechReport {
     pub duration: Duration,
     /// Wall time the call blocked for.
     pub blocked: Duration,
+    /// Time from the call until the sound started (synthesis, opening the device and its latency).
+    pub lead_in: Duration,
     /// Where the sound went.
     pub output: Output,
     /// Why the device was not used, when it was not.
@@ -188,20 +191,47 @@ impl Voice {
 
     /// Says `text`: synthesizes it, plays it and returns when the sound has ended (see the module documentation).
     pub fn speak(&self, text: &str) -> Result<SpeechReport, VoiceError> {
+        self.speak_with(text, || {})
+    }
+
+    /// As [`Voice::speak`], calling `on_start` once when the sound starts to be heard: when the device plays
+    /// its first sample, or, with the fallback, as soon as the sound is synthesized (the paced wait then lasts
+    /// the sound's duration from there). Not called when synthesis fails.
+    pub fn speak_with(
+        &self,
+        text: &str,
+        on_start: impl FnOnce(),
+    ) -> Result<SpeechReport, VoiceError> {
         let started = Instant::now();
         let (samples, rate) = self.synthesize(text)?;
         let duration = Duration::from_secs_f64(samples.len() as f64 / f64::from(rate));
-        match play(&samples, rate, self.config.device.as_deref()) {
-            Ok(device) => Ok(SpeechReport {
-                duration,
-                blocked: started.elapsed(),
-                output: Output::Device(device),
-                fallback_reason: None,
-            }),
+        let mut on_start = Some(on_start);
+        let mut sound_started = None;
+        let mut begin = || {
+            if let Some(f) = on_start.take() {
+                sound_started = Some(Instant::now());
+                f();
+            }
+        };
+        let played = play(&samples, rate, self.config.device.as_deref(), &mut begin);
+        match played {
+            Ok(device) => {
+                begin();
+                Ok(SpeechReport {
+                    duration,
+                    blocked: started.elapsed(),
+                    lead_in: sound_started.map_or(Duration::ZERO, |t| t - started),
+                    output: Output::Device(device),
+                    fallback_reason: None,
+                })
+            }
             Err(reason) => {
                 let output = self.fall_back(&samples, rate, &reason)?;
+                // A device that failed after it started playing has already called `on_start`.
+                begin();
+                let from = sound_started.unwrap_or(started);
                 if self.config.pace_fallback {
-                    let spent = started.elapsed();
+                    let spent = from.elapsed();
                     if duration > spent {
                         std::thread::sleep(duration - spent);
                     }
@@ -209,6 +239,7 @@ impl Voice {
                 Ok(SpeechReport {
                     duration,
                     blocked: started.elapsed(),
+                    lead_in: from - started,
                     output,
                     fallback_reason: Some(reason),
                 })
@@ -245,15 +276,29 @@ impl Voice {
     }
 }
 
+/// When the sound is heard, as the device callback learns it.
+#[derive(Debug, Default, Clone, Copy)]
+struct Progress {
+    /// When the first sample will be heard (set by the first callback).
+    first_heard: Option<Instant>,
+    /// When the last sample will be heard (set by the callback that hands it to the device).
+    last_heard: Option<Instant>,
+}
+
 /// Playback progress shared with the device callback.
 struct Playback {
-    /// Set by the callback after the last sample was handed to the device, with the device's latency then.
-    done: Mutex<Option<Duration>>,
+    progress: Mutex<Progress>,
     wake: Condvar,
 }
 
-/// Plays mono samples on the output device and blocks until they have been heard; `Err` says why not.
-fn play(samples: &[i16], rate: u32, name: Option<&str>) -> Result<String, String> {
+/// Plays mono samples on the output device, calls `on_start` when the first sample is heard and blocks until
+/// the last one has been heard; `Err` says why not.
+fn play(
+    samples: &[i16],
+    rate: u32,
+    name: Option<&str>,
+    on_start: &mut dyn FnMut(),
+) -> Result<String, String> {
     let host = cpal::default_host();
     let device = match name {
         None => host
@@ -272,22 +317,21 @@ fn play(samples: &[i16], rate: u32, name: Option<&str>) -> Result<String, String
         .default_output_config()
         .map_err(|e| format!("output device `{device_name}` unusable: {e}"))?;
     let out_rate = config.sample_rate();
-    let channels = usize::from(config.channels()).max(1);
     let resampled = resample::resample_i16(samples, rate, out_rate).map_err(|e| e.to_string())?;
     let mono: Vec<f32> = resampled.iter().map(|&s| resample::to_f32(s)).collect();
     let sound_len = Duration::from_secs_f64(mono.len() as f64 / f64::from(out_rate));
     let playback = Arc::new(Playback {
-        done: Mutex::new(None),
+        progress: Mutex::new(Progress::default()),
         wake: Condvar::new(),
     });
     let stream_config = config.config();
     let stream = match config.sample_format() {
-        SampleFormat::F32 => build::<f32>(&device, &stream_config, channels, mono, &playback),
-        SampleFormat::I16 => build::<i16>(&device, &stream_config, channels, mono, &playback),
-        SampleFormat::I32 => build::<i32>(&device, &stream_config, channels, mono, &playback),
-        SampleFormat::U16 => build::<u16>(&device, &stream_config, channels, mono, &playback),
-        SampleFormat::U8 => build::<u8>(&device, &stream_config, channels, mono, &playback),
-        SampleFormat::F64 => build::<f64>(&device, &stream_config, channels, mono, &playback),
+        SampleFormat::F32 => build::<f32>(&device, &stream_config, mono, &playback),
+        SampleFormat::I16 => build::<i16>(&device, &stream_config, mono, &playback),
+        SampleFormat::I32 => build::<i32>(&device, &stream_config, mono, &playback),
+        SampleFormat::U16 => build::<u16>(&device, &stream_config, mono, &playback),
+        SampleFormat::U8 => build::<u8>(&device, &stream_config, mono, &playback),
+        SampleFormat::F64 => build::<f64>(&device, &stream_config, mono, &playback),
         other => return Err(format!("output sample format {other} not supported")),
     }
     .map_err(|e| format!("cannot open output stream on `{device_name}`: {e}"))?;
@@ -296,35 +340,56 @@ fn play(samples: &[i16], rate: u32, name: Option<&str>) -> Result<String, String
         .map_err(|e| format!("cannot start output stream on `{device_name}`: {e}"))?;
     // A stalled device must not hang the caller forever.
     let deadline = Instant::now() + sound_len + Duration::from_secs(2);
-    let mut done = playback
-        .done
-        .lock()
-        .map_err(|_| "playback state poisoned".to_owned())?;
-    while done.is_none() {
+    let first = wait_for(&playback, deadline, &device_name, |p| p.first_heard)?;
+    sleep_until(first);
+    on_start();
+    // The last samples are in the device's buffer; they are heard at `last`.
+    let last = wait_for(&playback, deadline, &device_name, |p| p.last_heard)?;
+    sleep_until(last);
+    drop(stream);
+    Ok(device_name)
+}
+
+/// Waits until the callback has set what `field` picks, or fails at `deadline`.
+fn wait_for(
+    playback: &Playback,
+    deadline: Instant,
+    device_name: &str,
+    field: impl Fn(&Progress) -> Option<Instant>,
+) -> Result<Instant, String> {
+    let mut progress = playback.progress.lock().map_err(poisoned)?;
+    loop {
+        if let Some(t) = field(&progress) {
+            return Ok(t);
+        }
         let now = Instant::now();
         if now >= deadline {
             return Err(format!(
                 "output device `{device_name}` stopped consuming audio"
             ));
         }
-        done = playback
+        progress = playback
             .wake
-            .wait_timeout(done, deadline - now)
-            .map_err(|_| "playback state poisoned".to_owned())?
+            .wait_timeout(progress, deadline - now)
+            .map_err(poisoned)?
             .0;
     }
-    let latency = done.unwrap_or_default();
-    drop(done);
-    // The last samples are in the device's buffer; they are heard `latency` later.
-    std::thread::sleep(latency);
-    drop(stream);
-    Ok(device_name)
+}
+
+fn poisoned<T>(_: T) -> String {
+    "playback state poisoned".to_owned()
+}
+
+fn sleep_until(t: Instant) {
+    let now = Instant::now();
+    if t > now {
+        std::thread::sleep(t - now);
+    }
 }
 
 fn build<T>(
     device: &cpal::Device,
     config: &cpal::StreamConfig,
-    channels: usize,
     mono: Vec<f32>,
     playback: &Arc<Playback>,
 ) -> Result<cpal::Stream, cpal::Error>
@@ -332,10 +397,13 @@ where
     T: SizedSample + FromSample<f32> + Send + 'static,
 {
     let shared = Arc::clone(playback);
+    let channels = usize::from(config.channels).max(1);
+    let rate = f64::from(config.sample_rate.max(1));
     let mut position = 0usize;
     device.build_output_stream(
         *config,
         move |out: &mut [T], info: &cpal::OutputCallbackInfo| {
+            let buffer_start = position;
             for frame in out.chunks_mut(channels) {
                 let value = mono.get(position).copied().unwrap_or(0.0);
                 position += 1;
@@ -343,14 +411,22 @@ where
                     *s = T::from_sample_(value);
                 }
             }
-            if position >= mono.len() {
-                let ts = info.timestamp();
-                let latency = ts.playback.duration_since(ts.callback);
-                if let Ok(mut done) = shared.done.lock() {
-                    if done.is_none() {
-                        *done = Some(latency);
-                        shared.wake.notify_all();
+            let ts = info.timestamp();
+            // The device plays this buffer's first frame at `heard`.
+            let heard = Instant::now() + ts.playback.duration_since(ts.callback);
+            let first = buffer_start == 0;
+            let last = position >= mono.len();
+            if first || last {
+                if let Ok(mut p) = shared.progress.lock() {
+                    if first && p.first_heard.is_none() {
+                        p.first_heard = Some(heard);
                     }
+                    if last && p.last_heard.is_none() {
+                        // The sound's last frame is `mono.len() - buffer_start` frames into this buffer.
+                        let into_buffer = mono.len().saturating_sub(buffer_start) as f64 / rate;
+                        p.last_heard = Some(heard + Duration::from_secs_f64(into_buffer));
+                    }
+                    shared.wake.notify_all();
                 }
             }
         },

@@ -51,3 +51,28 @@ fn synthesis_is_16_bit_speech() {
     assert!(samples.len() > rate as usize / 2);
     assert!(samples.iter().any(|s| s.unsigned_abs() > 1000));
 }
+
+#[test]
+fn on_start_marks_the_sound_and_the_return_its_end() {
+    let voice = Voice::new(VoiceConfig {
+        fallback: Fallback::Discard,
+        ..VoiceConfig::default()
+    });
+    let mut calls = 0;
+    let mut began = None;
+    let report = voice
+        .speak_with("What is this?", || {
+            calls += 1;
+            began = Some(std::time::Instant::now());
+        })
+        .unwrap();
+    let ended = std::time::Instant::now();
+    assert_eq!(calls, 1, "on_start is called exactly once");
+    let heard = ended - began.unwrap();
+    // From the first sample heard to the return is the sound's length (plus a scheduler's wake-up).
+    assert!(heard >= report.duration, "{heard:?} < {report:?}");
+    assert!(
+        report.blocked >= report.lead_in + report.duration,
+        "{report:?}"
+    );
+}

@@ -109,7 +109,12 @@ pub fn publish(a: &PublishArgs) -> anyhow::Result<()> {
         msg.extend_from_slice(&frame);
         let msg = Arc::new(msg);
         // A subscriber whose window is over hangs up; the others go on.
-        outs.retain(|tx| !matches!(tx.try_send(Arc::clone(&msg)), Err(TrySendError::Disconnected(_))));
+        outs.retain(|tx| {
+            !matches!(
+                tx.try_send(Arc::clone(&msg)),
+                Err(TrySendError::Disconnected(_))
+            )
+        });
         if outs.is_empty() {
             break;
         }

@@ -76,7 +76,8 @@ struct RunArgs {
     /// Each publisher on its own key, or all on one key at different priorities.
     #[arg(long, value_enum, default_value = "keys")]
     mode: Mode,
-    /// Plain readers, or the real perception agent (latency frame capture → features).
+    /// Plain readers, or the real perception agent (latency frame capture → features written; the copying
+    /// transport has no perception, so it is skipped then).
     #[arg(long, value_enum, default_value = "reader")]
     subscriber: SubscriberKind,
     /// Also measure with each of these numbers of publishers (at --size), e.g. 1,2,4,8.
@@ -110,15 +111,18 @@ fn main() -> ExitCode {
     blackboard::logging::init("stress");
     let result = match args.command {
         Command::Run(a) => run(a),
-        Command::Subscribe { domain, args } => open(domain.as_deref())
-            .and_then(|space| subscriber::run(&space, &args)),
+        Command::Subscribe { domain, args } => {
+            open(domain.as_deref()).and_then(|space| subscriber::run(&space, &args))
+        }
         Command::CopyPublish(a) => copying::publish(&a),
         Command::CopySubscribe(a) => copying::subscribe(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.downcast_ref::<procs::Interrupted>().is_some() => {
-            eprintln!("stress: interrupted; every process stopped and the domain's shared memory removed");
+            eprintln!(
+                "stress: interrupted; every process stopped and the domain's shared memory removed"
+            );
             ExitCode::from(130)
         }
         Err(e) => {
@@ -154,7 +158,13 @@ fn points(a: &RunArgs) -> anyhow::Result<Vec<(Sweep, Point)>> {
             s.parse::<usize>()
                 .with_context(|| format!("--sweep-publishers: {s:?} is not a number"))
         })? {
-            out.push((Sweep::Publishers, Point { publishers: n, ..base }));
+            out.push((
+                Sweep::Publishers,
+                Point {
+                    publishers: n,
+                    ..base
+                },
+            ));
         }
     }
     if let Some(list) = &a.sweep_sizes {
@@ -183,6 +193,7 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
         Some(d) => Domain::new(d)?,
         None => Domain::new(&format!("stress-{}", std::process::id()))?,
     };
+    ensure_unused(&domain)?;
     let bin_dir = match &a.bin_dir {
         Some(d) => d.clone(),
         None => std::env::current_exe()
@@ -294,8 +305,30 @@ fn write_results(a: &RunArgs, results: &[PointResult]) -> anyhow::Result<()> {
         "wrote {}, {}{}",
         json_path.display(),
         csv_path.display(),
-        pngs.iter().map(|p| format!(", {}", p.display())).collect::<String>()
+        pngs.iter()
+            .map(|p| format!(", {}", p.display()))
+            .collect::<String>()
     );
+    Ok(())
+}
+
+/// Refuses a domain that holds a blackboard: the run starts a daemon of its own and removes the domain's files
+/// when it ends, which would break a running system or lose its snapshot.
+fn ensure_unused(domain: &Domain) -> anyhow::Result<()> {
+    blackboard::ipc::remove_leftovers_if_unused(domain);
+    let prefix = domain.prefix();
+    let in_use = std::fs::read_dir("/dev/shm").is_ok_and(|dir| {
+        dir.flatten()
+            .any(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+    });
+    if in_use || domain.root().exists() {
+        anyhow::bail!(
+            "domain {:?} holds a blackboard (processes running in it, or its files in {}); the stress run needs \
+             an empty domain of its own, so pick another --domain or leave it out",
+            domain.name(),
+            domain.root().display()
+        );
+    }
     Ok(())
 }
 
@@ -304,7 +337,10 @@ fn write_results(a: &RunArgs, results: &[PointResult]) -> anyhow::Result<()> {
 fn remove_stale_domains() {
     let mut names = std::collections::BTreeSet::new();
     if let Ok(dir) = std::fs::read_dir("/tmp/whatisthis") {
-        names.extend(dir.flatten().map(|e| e.file_name().to_string_lossy().into_owned()));
+        names.extend(
+            dir.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned()),
+        );
     }
     if let Ok(dir) = std::fs::read_dir("/dev/shm") {
         for e in dir.flatten() {
@@ -315,7 +351,10 @@ fn remove_stale_domains() {
         }
     }
     for name in names {
-        let Some(pid) = name.strip_prefix("stress-").and_then(|p| p.parse::<u32>().ok()) else {
+        let Some(pid) = name
+            .strip_prefix("stress-")
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
             continue;
         };
         if std::path::Path::new(&format!("/proc/{pid}")).exists() {

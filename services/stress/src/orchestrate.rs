@@ -105,6 +105,9 @@ impl Phase {
     }
 }
 
+/// How long the perception agent may take to load its model.
+const PERCEPTION_START: Duration = Duration::from_secs(180);
+
 /// Runs both phases of `p`.
 pub fn measure(setup: &Setup, p: &Point) -> anyhow::Result<(Phase, Option<Phase>)> {
     let zero = guarded(setup, || zero_copy(setup, p))?;
@@ -199,7 +202,16 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     }
     let (read_keys, kind) = match &perception {
         Some(bin) => {
-            kids.spawn("perception", "perception", bin, &args(&["--domain", &d]))?;
+            // Its info log says when the model is loaded and it reads frames; the window opens after that, so
+            // the model's loading time is not counted as lost frames.
+            let k = kids.spawn_with_env(
+                "perception",
+                "perception",
+                bin,
+                &args(&["--domain", &d]),
+                &[("RUST_LOG", "info")],
+            )?;
+            kids.wait_for_log(k, "perception: `", Instant::now() + PERCEPTION_START)?;
             (vec![shared::keys::FEATURES.to_owned()], "features")
         }
         None => (keys.clone(), "frame"),
@@ -236,14 +248,18 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
         (SubscriberKind::Reader, Mode::Keys) => p.publishers as f64,
         _ => 1.0,
     };
-    phase(&mut kids, reports, counted, per_sub * p.fps * p.duration * p.subscribers as f64)
+    phase(
+        &mut kids,
+        reports,
+        counted,
+        per_sub * p.fps * p.duration * p.subscribers as f64,
+    )
 }
 
 fn copying(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     let me = setup.bin("stress")?;
     let sockets = setup.work.join("sockets");
-    std::fs::create_dir_all(&sockets)
-        .with_context(|| format!("create {}", sockets.display()))?;
+    std::fs::create_dir_all(&sockets).with_context(|| format!("create {}", sockets.display()))?;
     let mut kids = Children::new(&setup.work.join("logs"))?;
     let (t0, t1) = window(setup, p);
     let paths: Vec<PathBuf> = (0..p.publishers)
@@ -272,7 +288,12 @@ fn copying(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
             ]),
         )?);
     }
-    kids.one_line_each(&pubs, instant_at(t0) + Duration::from_secs(10), "that it listens", is_ready)?;
+    kids.one_line_each(
+        &pubs,
+        instant_at(t0) + Duration::from_secs(10),
+        "that it listens",
+        is_ready,
+    )?;
     let joined: Vec<String> = paths.iter().map(|x| x.display().to_string()).collect();
     let mut subs = Vec::new();
     for j in 0..p.subscribers {
@@ -328,12 +349,18 @@ fn watch(kids: &mut Children, subs: &[usize], t0: u64, t1: u64) -> anyhow::Resul
     let cpu1 = kids.cpu_seconds();
     let window_s = start.elapsed().as_secs_f64();
     kids.check_alive()?;
-    let lines = kids.one_line_each(subs, instant_at(t1) + Duration::from_secs(15), "its results", |l| {
-        l.contains("\"frames\"")
-    })?;
+    let lines = kids.one_line_each(
+        subs,
+        instant_at(t1) + Duration::from_secs(15),
+        "its results",
+        |l| l.contains("\"frames\""),
+    )?;
     let reports = lines
         .iter()
-        .map(|l| serde_json::from_str::<Report>(l).with_context(|| format!("a subscriber's report {l:?}")))
+        .map(|l| {
+            serde_json::from_str::<Report>(l)
+                .with_context(|| format!("a subscriber's report {l:?}"))
+        })
         .collect::<anyhow::Result<Vec<_>>>()?;
     Ok(Watched {
         reports,
@@ -352,7 +379,12 @@ enum Counted {
     Busiest,
 }
 
-fn phase(kids: &mut Children, w: Watched, counted: Counted, expected: f64) -> anyhow::Result<Phase> {
+fn phase(
+    kids: &mut Children,
+    w: Watched,
+    counted: Counted,
+    expected: f64,
+) -> anyhow::Result<Phase> {
     let mut hist = histogram()?;
     let mut subscribers = Vec::new();
     for r in &w.reports {

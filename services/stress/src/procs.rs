@@ -121,6 +121,18 @@ impl Children {
         program: &Path,
         args: &[String],
     ) -> anyhow::Result<usize> {
+        self.spawn_with_env(name, role, program, args, &[])
+    }
+
+    /// [`Children::spawn`] with extra environment variables.
+    pub fn spawn_with_env(
+        &mut self,
+        name: &str,
+        role: &'static str,
+        program: &Path,
+        args: &[String],
+        env: &[(&str, &str)],
+    ) -> anyhow::Result<usize> {
         let file: String = name
             .chars()
             .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
@@ -129,6 +141,7 @@ impl Children {
         let err = File::create(&log).with_context(|| format!("create {}", log.display()))?;
         let mut cmd = Command::new(program);
         cmd.args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::from(err))
@@ -208,7 +221,11 @@ impl Children {
                 None => {
                     let pos = got.iter().position(Option::is_none).unwrap_or(0);
                     let kid = &mut self.kids[which[pos]];
-                    let state = if kid.alive() { "is still running" } else { "has exited" };
+                    let state = if kid.alive() {
+                        "is still running"
+                    } else {
+                        "has exited"
+                    };
                     bail!(
                         "{} did not report {what} in time ({} {state}); its log {}:\n{}",
                         kid.name,
@@ -220,6 +237,40 @@ impl Children {
             }
         }
         Ok(got.into_iter().flatten().collect())
+    }
+
+    /// Waits until the stderr log of child `which` holds `needle`, failing when it exits first or `deadline`
+    /// passes.
+    pub fn wait_for_log(
+        &mut self,
+        which: usize,
+        needle: &str,
+        deadline: Instant,
+    ) -> anyhow::Result<()> {
+        loop {
+            if interrupted() {
+                return Err(Interrupted.into());
+            }
+            let kid = &mut self.kids[which];
+            if std::fs::read_to_string(&kid.log).is_ok_and(|t| t.contains(needle)) {
+                return Ok(());
+            }
+            if !kid.alive() || Instant::now() >= deadline {
+                let state = if kid.alive() {
+                    "is still running"
+                } else {
+                    "has exited"
+                };
+                bail!(
+                    "{} did not start in time ({} {state}); its log {}:\n{}",
+                    kid.name,
+                    kid.name,
+                    kid.log.display(),
+                    kid.log_tail()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     /// Fails when a child has exited, naming it and showing its log.

@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use serde::Serialize;
 
@@ -92,7 +93,11 @@ pub fn table(points: &[PointResult]) -> String {
                 format!("{:.0}", c.latency.p50_us),
                 format!("{:.0}", c.latency.p99_us),
                 c.dropped.to_string(),
-                format!("{:.1} / {:.1}", c.cpu_of("publisher"), c.cpu_of("subscriber")),
+                format!(
+                    "{:.1} / {:.1}",
+                    c.cpu_of("publisher"),
+                    c.cpu_of("subscriber")
+                ),
             ),
             None => ("–".into(), "–".into(), "–".into(), "–".into()),
         };
@@ -218,9 +223,29 @@ fn series(points: &[&PointResult], x: impl Fn(&PointResult) -> f64) -> Vec<Serie
         zero("zero-copy p90", GREEN, |p| p.latency.p90_us),
         zero("zero-copy p99", RED, |p| p.latency.p99_us),
         zero("zero-copy p99.9", MAGENTA, |p| p.latency.p999_us),
-        copy("socket copy p50", BLUE, |p| p.latency.p50_us),
-        copy("socket copy p99", RED, |p| p.latency.p99_us),
+        copy("socket copy p50", RGBColor(0, 150, 200), |p| {
+            p.latency.p50_us
+        }),
+        copy("socket copy p99", RGBColor(230, 120, 0), |p| {
+            p.latency.p99_us
+        }),
     ]
+}
+
+/// Labels 1, 2 and 5 times a power of ten on the log latency axis, and nothing at the other grid lines.
+fn y_label(y: &f64) -> String {
+    if *y <= 0.0 {
+        return String::new();
+    }
+    let mantissa = y / 10f64.powf(y.log10().floor());
+    if [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .any(|m| (mantissa - m).abs() < 0.01)
+    {
+        format!("{y:.0}")
+    } else {
+        String::new()
+    }
 }
 
 /// Draws latency percentiles against `x` (logarithmic when `log_x`) into `path`.
@@ -230,9 +255,13 @@ fn plot(
     x_label: &str,
     log_x: bool,
     lines: &[Series],
+    x_ticks: usize,
     x_format: &dyn Fn(&f64) -> String,
 ) -> anyhow::Result<()> {
-    let all: Vec<(f64, f64)> = lines.iter().flat_map(|s| s.points.iter().copied()).collect();
+    let all: Vec<(f64, f64)> = lines
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .collect();
     let (mut x0, mut x1) = all
         .iter()
         .fold((f64::MAX, f64::MIN), |(a, b), &(x, _)| (a.min(x), b.max(x)));
@@ -240,10 +269,16 @@ fn plot(
         x0 *= 0.5;
         x1 = x1 * 2.0 + 1.0;
     }
-    let y0 = all.iter().map(|p| p.1).fold(f64::MAX, f64::min).max(0.1) * 0.7;
+    // From a power of ten: the log axis labels start at the first power of ten inside the range.
+    let y0 = 10f64.powf(
+        (all.iter().map(|p| p.1).fold(f64::MAX, f64::min).max(0.1) * 0.9)
+            .log10()
+            .floor(),
+    );
     let y1 = all.iter().map(|p| p.1).fold(0.0, f64::max).max(1.0) * 1.5;
     let root = BitMapBackend::new(path, (960, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("draw {}: {e}", path.display()))?;
+    root.fill(&WHITE)
+        .map_err(|e| anyhow::anyhow!("draw {}: {e}", path.display()))?;
     let mut builder = ChartBuilder::on(&root);
     builder
         .caption(title, ("sans-serif", 22))
@@ -258,7 +293,11 @@ fn plot(
                 .configure_mesh()
                 .x_desc(x_label)
                 .y_desc("latency, µs (log)")
+                .x_labels(x_ticks)
+                .y_labels(60)
+                .max_light_lines(2)
                 .x_label_formatter(x_format)
+                .y_label_formatter(&y_label)
                 .draw()
                 .map_err(|e| draw(&e))?;
             for s in lines {
@@ -268,7 +307,9 @@ fn plot(
                         .draw_series(DashedLineSeries::new(s.points.iter().copied(), 8, 6, style))
                         .map_err(|e| draw(&e))?
                         .label(s.name)
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+                        .legend(move |(x, y)| {
+                            DashedPathElement::new(vec![(x, y), (x + 20, y)], 6, 3, style)
+                        });
                 } else {
                     chart
                         .draw_series(LineSeries::new(s.points.iter().copied(), style))
@@ -277,7 +318,11 @@ fn plot(
                         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
                 }
                 chart
-                    .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, s.colour.filled())))
+                    .draw_series(
+                        s.points
+                            .iter()
+                            .map(|&p| Circle::new(p, 3, s.colour.filled())),
+                    )
                     .map_err(|e| draw(&e))?;
             }
             chart
@@ -305,7 +350,10 @@ fn plot(
 /// Draws the plots the points allow (a sweep needs two points); returns the files written.
 pub fn plots(points: &[PointResult], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
-    let by_n: Vec<&PointResult> = points.iter().filter(|p| p.sweep == Sweep::Publishers).collect();
+    let by_n: Vec<&PointResult> = points
+        .iter()
+        .filter(|p| p.sweep == Sweep::Publishers)
+        .collect();
     if by_n.len() >= 2 {
         let f = &by_n[0];
         let path = out.join("stress-publishers.png");
@@ -318,7 +366,15 @@ pub fn plots(points: &[PointResult], out: &Path) -> anyhow::Result<Vec<PathBuf>>
             "publishers",
             false,
             &series(&by_n, |p| p.publishers as f64),
-            &|x| format!("{x:.0}"),
+            by_n.len().max(2) * 2,
+            &|x| {
+                // Whole numbers of publishers only.
+                if (x - x.round()).abs() < 1e-6 {
+                    format!("{x:.0}")
+                } else {
+                    String::new()
+                }
+            },
         )?;
         written.push(path);
     }
@@ -335,6 +391,7 @@ pub fn plots(points: &[PointResult], out: &Path) -> anyhow::Result<Vec<PathBuf>>
             "frame size (log)",
             true,
             &series(&by_size, |p| p.bytes as f64),
+            6,
             &|x| size_label(*x as usize),
         )?;
         written.push(path);

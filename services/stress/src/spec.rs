@@ -142,8 +142,7 @@ pub struct Room {
 impl Room {
     /// Reads the memory available and the free space of /dev/shm.
     pub fn read() -> anyhow::Result<Self> {
-        let meminfo =
-            std::fs::read_to_string("/proc/meminfo").context("read /proc/meminfo")?;
+        let meminfo = std::fs::read_to_string("/proc/meminfo").context("read /proc/meminfo")?;
         let mem_available = meminfo
             .lines()
             .find_map(|l| l.strip_prefix("MemAvailable:"))
@@ -185,7 +184,10 @@ pub fn check(p: &Point, room: &Room) -> anyhow::Result<()> {
         bail!("--fps must be above 0 (got {})", p.fps);
     }
     if p.fps > MAX_FPS {
-        bail!("--fps {} is above the highest rate this test paces, {MAX_FPS}", p.fps);
+        bail!(
+            "--fps {} is above the highest rate this test paces, {MAX_FPS}",
+            p.fps
+        );
     }
     if !(p.duration.is_finite() && p.duration > 0.0) {
         bail!("--duration must be above 0 seconds (got {})", p.duration);
@@ -292,10 +294,21 @@ mod tests {
     fn parses_sizes() {
         assert_eq!(FrameSize::parse("640x480").unwrap().bytes(), 921_600);
         assert_eq!(FrameSize::parse("900K").unwrap().bytes(), 921_600);
-        for s in ["1K", "64K", "8M", "1"] {
+        for (s, want) in [
+            ("1K", 1024),
+            ("64K", 64 << 10),
+            ("8M", 8 << 20),
+            ("1", 1),
+            ("1000", 1000),
+        ] {
             let f = FrameSize::parse(s).unwrap();
-            let want = FrameSize::parse(&s.replace('K', "").replace('M', "")).unwrap();
-            assert!(f.bytes() >= want.bytes());
+            // At least the bytes asked for, and less than one row more.
+            let slack = 3 * (f.height as usize + 1);
+            assert!(
+                (want..want + slack).contains(&f.bytes()),
+                "{s}: {f} is {} bytes",
+                f.bytes()
+            );
         }
         let eight = FrameSize::parse("8M").unwrap().bytes();
         assert!((8 << 20..(8 << 20) + 8192).contains(&eight), "{eight}");
@@ -308,10 +321,22 @@ mod tests {
     fn refuses_what_the_domain_or_machine_cannot_hold() {
         assert!(check(&point(), &ROOM).is_ok());
         let bad = [
-            Point { fps: 0.0, ..point() },
-            Point { publishers: 17, ..point() },
-            Point { subscribers: 17, ..point() },
-            Point { publishers: 0, ..point() },
+            Point {
+                fps: 0.0,
+                ..point()
+            },
+            Point {
+                publishers: 17,
+                ..point()
+            },
+            Point {
+                subscribers: 17,
+                ..point()
+            },
+            Point {
+                publishers: 0,
+                ..point()
+            },
             Point {
                 size: FrameSize::for_bytes(65 << 20),
                 ..point()

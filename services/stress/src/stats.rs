@@ -59,11 +59,20 @@ pub struct Report {
 
 impl Report {
     /// Records one frame's latency.
-    pub fn record(&mut self, hist: &mut Histogram<u64>, publisher: &str, seq: u64, latency_ns: u64) {
+    pub fn record(
+        &mut self,
+        hist: &mut Histogram<u64>,
+        publisher: &str,
+        seq: u64,
+        latency_ns: u64,
+    ) {
         // A value beyond the histogram's range is clamped rather than lost.
         hist.saturating_record(latency_ns.max(1));
         self.frames += 1;
-        self.publishers.entry(publisher.to_owned()).or_default().see(seq);
+        self.publishers
+            .entry(publisher.to_owned())
+            .or_default()
+            .see(seq);
     }
 
     /// Stores `hist` in the report.

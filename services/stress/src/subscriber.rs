@@ -62,7 +62,11 @@ pub fn run(space: &Space, a: &SubscribeArgs) -> anyhow::Result<()> {
                 .context("open the feature readers")?;
             listen(a, readers, |v, key| {
                 let h: &FeatureHeader = v.header();
-                (stamp_key(key, h.tag.origin), h.frame_seq, h.frame_captured_ns)
+                (
+                    stamp_key(key, h.tag.origin),
+                    h.frame_seq,
+                    h.frame_captured_ns,
+                )
             })
         }
     }

@@ -15,6 +15,7 @@ pub mod config;
 pub mod connection;
 pub mod control;
 pub mod paths;
+pub mod scenario;
 pub mod spec;
 pub mod stats;
 pub mod supervisor;

@@ -117,6 +117,9 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<i32> {
     let domain = Domain::resolve(cli.domain.as_deref())?;
+    // `${WHATISTHIS_DOMAIN}` in the process-set file is the domain being run (e.g. a replay's own memory file
+    // under /tmp/whatisthis/<domain>/), also when it was given with --domain. Set before any thread exists.
+    std::env::set_var(shared::domain::DOMAIN_ENV, domain.name());
     match cli.command {
         Cmd::Up { set, foreground } => up(&domain, &set, foreground),
         Cmd::Down => down(&domain),
@@ -288,6 +291,10 @@ fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<i32> 
 fn down(domain: &Domain) -> anyhow::Result<i32> {
     match control::send(domain, &Request::Down, Duration::from_secs(120)) {
         Ok(r) => {
+            // It answers just before it exits: once `down` returns, nothing of the domain runs.
+            if let Some(s) = &r.status {
+                wait_gone(s.pid, Duration::from_secs(10));
+            }
             println!("{}", r.message);
             for f in &r.left_in_shm {
                 println!("  left: /dev/shm/{f}");
@@ -304,6 +311,21 @@ fn down(domain: &Domain) -> anyhow::Result<i32> {
             Ok(0)
         }
         Err(e) => Err(e.into()),
+    }
+}
+
+/// Waits until process `pid` has ended (at most `timeout`); a zombie waiting for its parent counts as ended.
+fn wait_gone(pid: u32, timeout: Duration) {
+    let start = Instant::now();
+    let running = || {
+        std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+            // The state follows the command name, which is in parentheses and may hold spaces.
+            stat.rsplit_once(") ")
+                .is_some_and(|(_, rest)| !rest.starts_with('Z') && !rest.starts_with('X'))
+        })
+    };
+    while running() && start.elapsed() < timeout {
+        std::thread::sleep(Duration::from_millis(10));
     }
 }
 

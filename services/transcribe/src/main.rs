@@ -27,6 +27,9 @@ struct Args {
     /// Encoder positions beyond the audio's length (50 = 1 s); `full` runs the whole 30-second window.
     #[arg(long, default_value = "64")]
     audio_ctx_margin: String,
+    /// Decoder beam width (1: greedy).
+    #[arg(long, default_value_t = 1)]
+    beam: u32,
     /// Use flash attention in whisper.cpp.
     #[arg(long)]
     flash_attn: bool,
@@ -70,6 +73,7 @@ fn run(args: Args) -> anyhow::Result<bool> {
         threads: args.threads,
         audio_ctx,
         flash_attn: args.flash_attn,
+        beam_size: args.beam,
         ..TranscriberConfig::default()
     };
     if let Some(model) = args.model {

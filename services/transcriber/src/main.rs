@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use anyhow::Context;
-use blackboard::{Flow, Space, Wake, Waiter};
+use blackboard::{Flow, Space, Waiter, Wake};
 use clap::Parser;
 use shared::{clock, keys, Audio, Domain};
 use speech::transcriber::{Transcriber, TranscriberConfig};
@@ -52,14 +52,31 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut audio = space.payload_reader::<Audio>(keys::AUDIO)?;
     let mut waiter = Waiter::new();
     waiter.add_trigger(audio.trigger()?);
-    tracing::info!("transcribing `audio` with {}", whisper.config().model.display());
+    tracing::info!(
+        "transcribing `audio` with {}",
+        whisper.config().model.display()
+    );
     let mut done_seq = (0u64, 0u64);
+    // An utterance written while the model was loading is still valid (2 s) and has fired no trigger for us.
+    step(
+        &space,
+        &mut audio,
+        &mut whisper,
+        &mut done_seq,
+        args.validity,
+    )?;
     let mut failure = None;
     waiter.run(|wake| {
         if !matches!(wake, Wake::Trigger(..)) {
             return Flow::Continue;
         }
-        match step(&space, &mut audio, &mut whisper, &mut done_seq, args.validity) {
+        match step(
+            &space,
+            &mut audio,
+            &mut whisper,
+            &mut done_seq,
+            args.validity,
+        ) {
             Ok(()) => Flow::Continue,
             Err(e) => {
                 failure = Some(e);
@@ -81,7 +98,9 @@ fn step(
     done: &mut (u64, u64),
     validity: f64,
 ) -> anyhow::Result<()> {
-    let Some(view) = audio.latest()? else { return Ok(()) };
+    let Some(view) = audio.latest()? else {
+        return Ok(());
+    };
     let tag = view.header().tag;
     if (tag.origin, tag.seq) == *done {
         return Ok(());
@@ -93,7 +112,6 @@ fn step(
     }
     let ended_ns = view.header().end_ns;
     let result = whisper.transcribe(view.data());
-    drop(view);
     let transcript = match result {
         Ok(Some(t)) => t,
         Ok(None) => {
@@ -113,7 +131,10 @@ fn step(
         }
         text.truncate(end);
     }
-    match space.with(Some(validity), 1.0).write(keys::TEXT, text.as_str()) {
+    match space
+        .with(Some(validity), 1.0)
+        .write(keys::TEXT, text.as_str())
+    {
         Ok(_) => {
             let latency = Duration::from_nanos(clock::now_ns().saturating_sub(ended_ns));
             tracing::info!(

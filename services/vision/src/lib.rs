@@ -27,13 +27,14 @@
 
 pub mod embedder;
 pub mod error;
+mod graph;
 pub mod preprocess;
+pub mod registry;
 pub mod runtime;
 pub mod spec;
 
 pub use embedder::{Embedder, EmbedderOptions, Optimization, RgbFrame, RgbImage};
 pub use error::{Result, VisionError, FETCH_SCRIPT};
 pub use preprocess::{Preprocessor, SourceWindow};
-pub use spec::{
-    FeatureSelect, ModelRegistry, ModelSpec, ResizeFilter, ResizePolicy, DEFAULT_MODEL,
-};
+pub use registry::ModelRegistry;
+pub use spec::{FeatureSelect, ModelSpec, ResizeFilter, ResizePolicy, DEFAULT_MODEL};

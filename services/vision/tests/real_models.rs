@@ -9,7 +9,7 @@ use vision::{
     VisionError, FETCH_SCRIPT,
 };
 
-const MODELS: [&str; 2] = ["dinov2-s14", "efficientnet-lite0"];
+const MODELS: [&str; 3] = ["dinov2-s14", "dinov2-s14-int8", "efficientnet-lite0"];
 
 fn require(path: PathBuf) -> PathBuf {
     assert!(
@@ -53,8 +53,15 @@ fn read_f32(path: &Path) -> Vec<f32> {
         .collect()
 }
 
-/// Python onnxruntime's output `output` of `model` for the raw NCHW tensor `input` (batch 1).
-fn python_reference(model: &Path, output: &str, input: &[f32], size: u32) -> Vec<f32> {
+/// Python onnxruntime's output `output` of `model` for the raw NCHW tensor `input` (batch 1), with graph
+/// optimisation `optimization` (`disable` or `all`).
+fn python_reference(
+    model: &Path,
+    output: &str,
+    input: &[f32],
+    size: u32,
+    optimization: &str,
+) -> Vec<f32> {
     let python = require(shared::paths::cache_dir().join("venv/bin/python"));
     let script = repo_root().join("scripts/models/reference_embed.py");
     assert!(
@@ -70,6 +77,7 @@ fn python_reference(model: &Path, output: &str, input: &[f32], size: u32) -> Vec
         .arg("--model")
         .arg(model)
         .args(["--output", output, "--shape", &format!("1,3,{size},{size}")])
+        .args(["--optimization", optimization])
         .arg("--input")
         .arg(&in_path)
         .arg("--out")
@@ -103,7 +111,10 @@ fn cosine(a: &[f32], b: &[f32]) -> f64 {
 }
 
 /// The Rust feature of a real photo equals Python onnxruntime's on the same preprocessed tensor within 1e-4.
-fn matches_python(model: &str, feature: FeatureSelect) {
+/// `optimization` is the Python side's graph optimisation: a float graph is compared with the plain,
+/// unoptimised graph; a quantised one with the graph optimised as the Rust side runs it, because fusing its
+/// dynamic quantisation changes the rounding (by up to 0.2 on a feature of magnitude 6, in Python alone).
+fn matches_python(model: &str, feature: FeatureSelect, optimization: &str) {
     let spec = spec(model).with_feature(feature);
     let output = spec.selected_output().to_owned();
     let mut embedder = load(spec);
@@ -122,6 +133,7 @@ fn matches_python(model: &str, feature: FeatureSelect) {
         &output,
         &input,
         embedder.spec().input_size,
+        optimization,
     );
     let dim = embedder.dim();
     let python = match feature {
@@ -157,17 +169,59 @@ fn matches_python(model: &str, feature: FeatureSelect) {
 
 #[test]
 fn dinov2_cls_matches_python_onnxruntime() {
-    matches_python("dinov2-s14", FeatureSelect::Cls);
+    matches_python("dinov2-s14", FeatureSelect::Cls, "disable");
 }
 
 #[test]
 fn dinov2_mean_patch_matches_python_onnxruntime() {
-    matches_python("dinov2-s14", FeatureSelect::MeanPatch);
+    matches_python("dinov2-s14", FeatureSelect::MeanPatch, "disable");
 }
 
 #[test]
 fn efficientnet_lite0_matches_python_onnxruntime() {
-    matches_python("efficientnet-lite0", FeatureSelect::Cls);
+    matches_python("efficientnet-lite0", FeatureSelect::Cls, "disable");
+}
+
+#[test]
+fn dinov2_int8_matches_python_onnxruntime() {
+    matches_python("dinov2-s14-int8", FeatureSelect::Cls, "all");
+}
+
+/// The int8 variant's features stay close to the fp32 model's on every sample photo (the quantisation's cost;
+/// what it costs in recognition is the evaluation tool's question).
+#[test]
+fn int8_features_stay_close_to_fp32() {
+    let names = [
+        "astronaut.png",
+        "chelsea.png",
+        "coffee.png",
+        "motorcycle_left.png",
+        "motorcycle_right.png",
+        "rocket.jpg",
+    ];
+    let mut fp32 = load(spec("dinov2-s14"));
+    let mut int8 = load(spec("dinov2-s14-int8"));
+    let mut lowest = (f64::MAX, "");
+    for name in names {
+        let p = photo(name);
+        let a = fp32
+            .embed_rgb(&p.data, p.width, p.height)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let b = int8
+            .embed_rgb(&p.data, p.width, p.height)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let c = cosine(&a, &b);
+        eprintln!("cos(fp32, int8) of {name} = {c:.4}");
+        if c < lowest.0 {
+            lowest = (c, name);
+        }
+    }
+    assert!(
+        lowest.0 >= 0.98,
+        "int8 features of {} have cosine {:.4} < 0.98 to fp32",
+        lowest.1,
+        lowest.0
+    );
 }
 
 /// The same scene seen from two sides is closer than any two different scenes.

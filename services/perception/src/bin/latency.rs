@@ -68,7 +68,9 @@ fn run(args: &Args) -> anyhow::Result<()> {
         if trigger.wait(Duration::from_millis(200))? == 0 {
             continue;
         }
-        let Some(view) = reader.latest()? else { continue };
+        let Some(view) = reader.latest()? else {
+            continue;
+        };
         let now = shared::clock::now_ns();
         let h = *view.header();
         if last_seen == Some((h.tag.origin, h.tag.seq)) {
@@ -88,7 +90,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
             }
         }
         last_seen = Some((h.tag.origin, h.frame_seq));
-        hist.record(now.saturating_sub(h.frame_captured_ns).clamp(1_000, 100_000_000_000))?;
+        hist.record(
+            now.saturating_sub(h.frame_captured_ns)
+                .clamp(1_000, 100_000_000_000),
+        )?;
         n += 1;
         model = h.model.as_str().to_owned();
         dim = h.dim;

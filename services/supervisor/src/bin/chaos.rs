@@ -31,6 +31,10 @@ use supervisor::connection;
 use supervisor::control::{self, AgentStatus, Request, Status};
 use supervisor::stats::quantile;
 
+// Beside the binary, not in src/bin/ (where cargo would take it for a binary of its own).
+#[path = "chaos/dialogue.rs"]
+mod dialogue;
+
 /// Kill agents of a supervised system at random and measure how fast they come back.
 #[derive(Parser, Debug)]
 #[command(version, about)]
@@ -74,6 +78,19 @@ struct Args {
     /// Print the result as one JSON line on stdout (the human report goes to stderr).
     #[arg(long)]
     json: bool,
+    /// The storm during a replayed dialogue (scenario.json of the replay; needs agents named camera, listener
+    /// and controller): let the replay teach every name once, replay only the questions while the storm
+    /// rages, then check that the controller's memory file kept every name and that one more question pass,
+    /// camera and listener restarted in step, gets the right answers.
+    #[arg(long, value_name = "SCENARIO_JSON")]
+    dialogue: Option<PathBuf>,
+    /// The real system: --config of the repository, --profile replay and --dialogue of the cache's scenario.
+    #[arg(long)]
+    replay: bool,
+    /// Storm the system the supervisor of --domain runs now, and leave it up: no `up`, no `down`, no check
+    /// of leftovers (for a caller that prepares the system and checks it after the storm).
+    #[arg(long, requires = "domain", conflicts_with_all = ["config", "replay"])]
+    attach: bool,
 }
 
 /// One kill and its recovery.
@@ -91,6 +108,12 @@ fn main() {
         args.kills = 10;
         args.seconds = 3.0;
     }
+    if args.replay {
+        args.config.get_or_insert_with(repo_config);
+        args.profile.get_or_insert_with(|| "replay".to_owned());
+        args.dialogue
+            .get_or_insert_with(|| shared::paths::cache_dir().join("scenario/scenario.json"));
+    }
     match run(&args) {
         Ok(true) => std::process::exit(0),
         Ok(false) => std::process::exit(1),
@@ -99,6 +122,22 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+/// `config/whatisthis.toml` of the repository the binary was built in (target/<profile>/chaos).
+fn repo_config() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|e| {
+            Some(
+                e.parent()?
+                    .parent()?
+                    .parent()?
+                    .join("config/whatisthis.toml"),
+            )
+        })
+        .filter(|p| p.is_file())
+        .unwrap_or_else(|| PathBuf::from("config/whatisthis.toml"))
 }
 
 /// Prints to stdout, or to stderr when stdout carries the JSON result.
@@ -128,6 +167,7 @@ fn run(args: &Args) -> anyhow::Result<bool> {
     }
     let (config, mut writes) = match &args.config {
         Some(c) => (c.clone(), BTreeMap::new()),
+        None if args.attach => (PathBuf::new(), BTreeMap::new()),
         None => probe_set(&domain, &bin_dir)?,
     };
     for w in &args.writes {
@@ -158,6 +198,17 @@ fn run(args: &Args) -> anyhow::Result<bool> {
     up.push(&config_s);
     if let Some(p) = &args.profile {
         up.extend(["--profile", p]);
+    }
+    if args.attach {
+        let (kills, problems, _) = match storm(args, &domain, &writes, seed) {
+            Ok(r) => r,
+            Err(e) => (
+                Vec::new(),
+                vec![format!("the storm stopped: {e:#}")],
+                HashSet::new(),
+            ),
+        };
+        return Ok(report(args, &kills, &problems, seed));
     }
     let out = sup(&up)?;
     if !out.status.success() {
@@ -246,6 +297,10 @@ fn storm(
         .wait_for_daemon(Some(Duration::from_secs(10)))
         .open()
         .context("open the blackboard")?;
+    let replay = match &args.dialogue {
+        Some(path) => Some(dialogue::before_storm(j, domain, &space, path)?),
+        None => None,
+    };
     let mut rng = StdRng::seed_from_u64(seed);
     let mean_gap = args.seconds / args.kills.max(1) as f64;
     let mut kills = Vec::new();
@@ -323,6 +378,9 @@ fn storm(
         std::thread::sleep(Duration::from_secs_f64(gap));
     }
     problems.extend(after_storm(args, domain, &space, writes, &mut seen));
+    if let Some(r) = &replay {
+        problems.extend(dialogue::after_storm(j, domain, &space, r));
+    }
     Ok((kills, problems, seen))
 }
 
@@ -527,10 +585,30 @@ fn report(args: &Args, kills: &[Kill], problems: &[String], seed: u64) -> bool {
         fmt(p90),
         fmt(max)
     );
+    let mut by_agent: BTreeMap<&str, Vec<Duration>> = BTreeMap::new();
+    for k in kills {
+        if let Some(b) = k.back {
+            by_agent.entry(k.victim.as_str()).or_default().push(b);
+        }
+    }
+    for (name, v) in &by_agent {
+        say!(
+            j,
+            "chaos:   {name:<12} {:>2} kills, back p50 {} max {}",
+            v.len(),
+            fmt(ms(quantile(v, 0.5))),
+            fmt(ms(v.iter().max().copied()))
+        );
+    }
     for p in &problems {
         say!(j, "chaos: FAIL: {p}");
     }
-    if problems.is_empty() {
+    if problems.is_empty() && args.attach {
+        say!(
+            j,
+            "chaos: ok — every agent came back (the system is left up)"
+        );
+    } else if problems.is_empty() {
         say!(
             j,
             "chaos: ok — every agent came back, and nothing of the domain is left after down"

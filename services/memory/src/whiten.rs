@@ -1,0 +1,197 @@
+//! Shrinkage whitening estimated from the stored keys: the directions along which the stored objects vary most
+//! are mostly what every image of a backbone shares (background, lighting, the backbone's own dominant
+//! components), so comparing angles after damping them separates objects better.
+//!
+//! With unit-length keys x₁…xₙ, mean μ and covariance S, the metric is Σ = (1 − λ)·S + λ·τ·I (τ = trace S / D,
+//! λ the shrinkage), and a feature is compared as Σ^(−1/2)(x − μ). With few keys S is a poor estimate and
+//! λ keeps Σ near a multiple of the identity (plain centred cosine at λ = 1). Only the largest principal
+//! directions are kept (at most [`MAX_COMPONENTS`]): along the others the gain is close to 1 anyway.
+
+use crate::kernel;
+
+/// At most this many keys (spread evenly over the stored ones) estimate the covariance.
+pub const FIT_SAMPLE: usize = 64;
+/// At most this many principal directions are reweighted.
+pub const MAX_COMPONENTS: usize = 32;
+
+/// The transform x ↦ (x − μ) + Σᵢ gᵢ·((x − μ)·vᵢ)·vᵢ, proportional to Σ^(−1/2)(x − μ).
+#[derive(Debug, Clone)]
+pub struct Whitening {
+    mean: Vec<f32>,
+    /// Orthonormal principal directions, row-major (components × dim).
+    basis: Vec<f32>,
+    /// Gain minus one along each direction (negative: damped).
+    gains: Vec<f32>,
+}
+
+impl Whitening {
+    /// Fits the transform on `keys` (each of `dim` floats; normalised to unit length here). `None` with fewer
+    /// than two keys or when all keys are equal.
+    pub fn fit<'a>(
+        keys: impl Iterator<Item = &'a [f32]>,
+        dim: usize,
+        shrinkage: f32,
+    ) -> Option<Self> {
+        let mut x: Vec<f32> = Vec::new();
+        let mut n = 0usize;
+        for key in keys {
+            let norm = kernel::dot(key, key).sqrt();
+            if norm > 0.0 && norm.is_finite() {
+                x.extend(key.iter().map(|v| v / norm));
+                n += 1;
+            }
+        }
+        if n < 2 {
+            return None;
+        }
+        let mut mean = vec![0f32; dim];
+        for row in x.chunks_exact(dim) {
+            for (m, v) in mean.iter_mut().zip(row) {
+                *m += v / n as f32;
+            }
+        }
+        for row in x.chunks_exact_mut(dim) {
+            for (v, m) in row.iter_mut().zip(&mean) {
+                *v -= m;
+            }
+        }
+        // The covariance's eigenvectors from the n × n Gram matrix (n ≤ FIT_SAMPLE ≪ dim).
+        let mut gram = vec![0f64; n * n];
+        for a in 0..n {
+            for b in a..n {
+                let d = kernel::dot(&x[a * dim..(a + 1) * dim], &x[b * dim..(b + 1) * dim]) as f64;
+                gram[a * n + b] = d;
+                gram[b * n + a] = d;
+            }
+        }
+        let trace: f64 = (0..n).map(|i| gram[i * n + i]).sum();
+        if trace <= 0.0 {
+            return None;
+        }
+        let (values, vectors) = jacobi_eigen(gram, n);
+        let tau = trace / n as f64 / dim as f64;
+        let lambda = f64::from(shrinkage.clamp(1e-3, 1.0));
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| values[b].total_cmp(&values[a]));
+        let mut basis = Vec::new();
+        let mut gains = Vec::new();
+        for &i in order.iter().take(MAX_COMPONENTS) {
+            let g = values[i];
+            if g <= trace * 1e-9 {
+                break;
+            }
+            // v = Xᵀu / √g is a unit eigenvector of XᵀX with eigenvalue g; the covariance's is g / n.
+            let mut v = vec![0f32; dim];
+            for (a, row) in x.chunks_exact(dim).enumerate() {
+                let w = (vectors[a * n + i] / g.sqrt()) as f32;
+                for (vj, xj) in v.iter_mut().zip(row) {
+                    *vj += w * xj;
+                }
+            }
+            let variance = g / n as f64;
+            let gain = (lambda * tau / ((1.0 - lambda) * variance + lambda * tau)).sqrt();
+            basis.extend(v);
+            gains.push((gain - 1.0) as f32);
+        }
+        Some(Self { mean, basis, gains })
+    }
+
+    /// The transformed feature (unit length first, as the keys were), not normalised afterwards.
+    pub fn apply(&self, feature: &[f32]) -> Vec<f32> {
+        let norm = kernel::dot(feature, feature).sqrt();
+        let scale = if norm > 0.0 { 1.0 / norm } else { 0.0 };
+        let mut out: Vec<f32> = feature
+            .iter()
+            .zip(&self.mean)
+            .map(|(x, m)| x * scale - m)
+            .collect();
+        let dim = self.mean.len();
+        let centred = out.clone();
+        for (v, g) in self.basis.chunks_exact(dim).zip(&self.gains) {
+            let w = g * kernel::dot(&centred, v);
+            for (o, vj) in out.iter_mut().zip(v) {
+                *o += w * vj;
+            }
+        }
+        out
+    }
+}
+
+/// Eigenvalues and eigenvectors (columns of the returned row-major n × n matrix) of the symmetric matrix `a`,
+/// by cyclic Jacobi rotations: exact enough and simple for the small matrices here.
+fn jacobi_eigen(mut a: Vec<f64>, n: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut v = vec![0f64; n * n];
+    for i in 0..n {
+        v[i * n + i] = 1.0;
+    }
+    let total: f64 = a.iter().map(|x| x * x).sum();
+    for _sweep in 0..30 {
+        let off: f64 = (0..n)
+            .flat_map(|p| (0..n).filter(move |&q| q != p).map(move |q| (p, q)))
+            .map(|(p, q)| a[p * n + q] * a[p * n + q])
+            .sum();
+        if off <= total * 1e-22 {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = a[p * n + q];
+                if apq.abs() <= f64::MIN_POSITIVE {
+                    continue;
+                }
+                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let (akp, akq) = (a[k * n + p], a[k * n + q]);
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for k in 0..n {
+                    let (apk, aqk) = (a[p * n + k], a[q * n + k]);
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+                for k in 0..n {
+                    let (vkp, vkq) = (v[k * n + p], v[k * n + q]);
+                    v[k * n + p] = c * vkp - s * vkq;
+                    v[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    ((0..n).map(|i| a[i * n + i]).collect(), v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jacobi_finds_the_eigenpairs_of_a_small_matrix() {
+        let (values, vectors) = jacobi_eigen(vec![2.0, 1.0, 1.0, 2.0], 2);
+        let mut sorted = values.clone();
+        sorted.sort_by(f64::total_cmp);
+        assert!((sorted[0] - 1.0).abs() < 1e-9 && (sorted[1] - 3.0).abs() < 1e-9);
+        for i in 0..2 {
+            let (x, y) = (vectors[i], vectors[2 + i]);
+            assert!(((2.0 * x + y) - values[i] * x).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_dominant_shared_direction_is_damped() {
+        // Keys that differ mostly along axis 0 and a little along axes 1 and 2.
+        let keys: Vec<Vec<f32>> = (0..8)
+            .map(|i| {
+                let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+                vec![1.0 + 0.5 * s, 0.1 * ((i % 3) as f32 - 1.0), 0.1 * ((i % 4) as f32 - 1.5), 1.0]
+            })
+            .collect();
+        let w = Whitening::fit(keys.iter().map(Vec::as_slice), 4, 0.5).unwrap();
+        assert!(w.gains.iter().all(|g| *g <= 0.0 && *g > -1.0));
+        assert!(Whitening::fit(keys[..1].iter().map(Vec::as_slice), 4, 0.5).is_none());
+    }
+}

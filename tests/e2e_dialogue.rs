@@ -1,0 +1,171 @@
+//! The paper's Fig. 7 dialogue end to end, with every real process: the blackboard daemon, the camera showing
+//! the replay scenario's photos, perception (DINOv2 through ONNX Runtime), the listener replaying the
+//! scenario's espeak-ng recordings, the transcriber (Whisper tiny.en through whisper.cpp), the controller, lips
+//! and the viewer — and `dialogue`, the follower `scripts/demo --replay --once` uses, judging every reply.
+//!
+//! The controller's voice is written to files that the listener mixes back into what it hears, as a microphone
+//! beside a loudspeaker would: the robot must not react to its own voice (the guard on `audio` refuses it).
+//!
+//! Needs the model cache and the scenario (`scripts/setup` makes both).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use whatisthis::{wait_for_log, Proc, TestDomain};
+
+fn scenario_dir() -> PathBuf {
+    let dir = shared::paths::cache_dir().join("scenario");
+    assert!(
+        dir.join("scenario.json").is_file(),
+        "no replay scenario in {}: run scripts/setup (or scripts/make-scenario)",
+        dir.display()
+    );
+    dir
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+#[test]
+fn fig7_dialogue_with_every_real_process() {
+    let scenario = scenario_dir();
+    let td = TestDomain::new("e2e");
+    let work = tempfile::tempdir().expect("temp dir");
+    let logs = work.path().join("logs");
+    let voice = work.path().join("voice");
+    std::fs::create_dir_all(&logs).expect("log dir");
+    std::fs::create_dir_all(&voice).expect("voice dir");
+    let log = |name: &str| logs.join(format!("{name}.log"));
+    let path = |p: &Path| p.to_str().expect("UTF-8 path").to_owned();
+
+    let daemon = td.start_daemon();
+    let memory = path(&work.path().join("memory.json"));
+    let voice_arg = format!("file:{}", path(&voice));
+    let mut agents: Vec<Proc> = vec![
+        td.spawn_logged("perception", &["--model", "dinov2-s14"], &log("perception")),
+        td.spawn_logged("transcriber", &[], &log("transcriber")),
+        td.spawn_logged(
+            "controller",
+            &["--memory", &memory, "--voice", &voice_arg],
+            &log("controller"),
+        ),
+        td.spawn_logged("lips", &[], &log("lips")),
+        td.spawn_logged("viewer", &["--port", "0"], &log("viewer")),
+    ];
+    // The scenario is paced in real time: start showing and speaking only once the models are loaded.
+    for (name, ready) in [
+        ("perception", "→ `features`"),
+        ("transcriber", "transcribing `audio`"),
+        ("controller", "listening for commands"),
+    ] {
+        assert!(
+            wait_for_log(&log(name), ready, Duration::from_secs(120)),
+            "{name} did not get ready:\n{}",
+            tail(&log(name), 20)
+        );
+    }
+    let scenario_file = path(&scenario.join("scenario.json"));
+    let mut follower = td.spawn_logged(
+        "dialogue",
+        &["--scenario", &scenario_file, "--json", "--settle", "4"],
+        &log("dialogue"),
+    );
+    // The follower must be watching before the first utterance.
+    assert!(
+        wait_for_log(&log("dialogue"), "following", Duration::from_secs(30)),
+        "the follower did not start:\n{}",
+        tail(&log("dialogue"), 20)
+    );
+
+    let mut wavs: Vec<String> = std::fs::read_dir(scenario.join("audio"))
+        .expect("scenario audio")
+        .flatten()
+        .map(|e| path(&e.path()))
+        .filter(|p| p.ends_with(".wav"))
+        .collect();
+    wavs.sort();
+    let images = format!("folder:{}", path(&scenario.join("images")));
+    // Each image is shown for as long as its step's recording lasts, so picture and speech stay in step.
+    let spec: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(scenario.join("scenario.json")).expect("scenario.json"),
+    )
+    .expect("scenario.json is JSON");
+    let hold = spec["step_seconds"]
+        .as_f64()
+        .expect("step_seconds")
+        .to_string();
+    let listener_source = format!("wav:{}", wavs.join(","));
+    let echo = path(&voice);
+    agents.push(td.spawn_logged(
+        "camera",
+        &["--source", &images, "--hold", &hold, "--fps", "5"],
+        &log("camera"),
+    ));
+    agents.push(td.spawn_logged(
+        "listener",
+        &[
+            "--source",
+            &listener_source,
+            "--gap",
+            "0",
+            "--echo-dir",
+            &echo,
+        ],
+        &log("listener"),
+    ));
+
+    let (code, out) = follower.finish(Duration::from_secs(240));
+    let report: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| {
+        panic!(
+            "the follower printed no report ({e}; exit {code:?}):\n{out}\ncontroller:\n{}\nlistener:\n{}",
+            tail(&log("controller"), 30),
+            tail(&log("listener"), 30)
+        )
+    });
+    let judgement = &report["judgement"];
+    let mut table = String::new();
+    for s in judgement["steps"].as_array().into_iter().flatten() {
+        table.push_str(&format!(
+            "{:>2} said {:<24} heard {:<28} replied {:<24} {}\n",
+            s["step"],
+            s["say"].as_str().unwrap_or(""),
+            s["heard"].to_string(),
+            s["got"].to_string(),
+            if s["right"] == true { "right" } else { "WRONG" }
+        ));
+    }
+    eprintln!("{table}answer latency: {}\n", report["answer_latency_ms"]);
+    assert_eq!(
+        judgement["passed"],
+        true,
+        "the dialogue went wrong:\n{table}extra: {}\ncontroller log:\n{}\nlistener log:\n{}",
+        judgement["extra"],
+        tail(&log("controller"), 40),
+        tail(&log("listener"), 40)
+    );
+    assert_eq!(code, Some(0), "the follower judged the run as failed");
+
+    // The robot's replies were heard by the listener and refused by the guard, not answered.
+    let heard_itself = std::fs::read_to_string(log("listener")).unwrap_or_default();
+    assert!(
+        heard_itself.contains("held at priority"),
+        "the listener never heard the robot's voice, so the echo was not tested:\n{}",
+        tail(&log("listener"), 30)
+    );
+
+    for mut agent in agents {
+        let name = agent.name.clone();
+        assert_eq!(
+            agent.terminate(Duration::from_secs(10)),
+            Some(0),
+            "{name} did not stop cleanly on SIGTERM:\n{}",
+            tail(&log(&name), 20)
+        );
+    }
+    let mut daemon = daemon;
+    assert_eq!(daemon.terminate(Duration::from_secs(10)), Some(0));
+    assert_eq!(td.shm_files(), Vec::<String>::new(), "left in /dev/shm");
+}
