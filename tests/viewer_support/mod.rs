@@ -63,6 +63,9 @@ impl Chromium {
             ])
             .arg(format!("--user-data-dir={}", profile.display()))
             .arg("about:blank")
+            // Chromium keeps its singleton socket in a folder of $TMPDIR that a killed browser leaves behind:
+            // inside the profile it goes with it.
+            .env("TMPDIR", &profile)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
@@ -97,9 +100,20 @@ impl Chromium {
 
 impl Drop for Chromium {
     fn drop(&mut self) {
+        // A browser told to close (Page's drop) ends with its helpers; one that does not is killed, and its
+        // helpers may still write into the profile for a moment, so the removal is tried a few times.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline && matches!(self.child.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
-        let _ = std::fs::remove_dir_all(&self.profile);
+        for _ in 0..20 {
+            if std::fs::remove_dir_all(&self.profile).is_ok() || !self.profile.exists() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
 }
 
@@ -286,11 +300,11 @@ impl Page {
 
 impl Drop for Page {
     fn drop(&mut self) {
-        // Chromium itself is killed right after; closing the tab first lets the page's streams end cleanly.
+        // The whole browser closes, taking its helper processes with it, before its profile is removed.
         let _ = self
             .cdp
             .call("Target.closeTarget", json!({"targetId": self.target}), None);
-        let _ = self.cdp.ws.close(None);
+        let _ = self.cdp.call("Browser.close", json!({}), None);
     }
 }
 

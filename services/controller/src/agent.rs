@@ -22,6 +22,10 @@ pub const NAME_VALIDITY: f64 = 2.0;
 const GUARD_RATE: u32 = 16_000;
 /// Largest `dialogue` entry in bytes (its declaration in `shared::keys`).
 const DIALOGUE_MAX: usize = 1000;
+/// Tries to get the sample of a valid `features` entry, and the pause between them (about two frames of the
+/// perception agent in all).
+const FEATURE_RETRIES: usize = 10;
+const FEATURE_RETRY_PAUSE: Duration = Duration::from_millis(20);
 
 /// The controller agent: its blackboard ports, its memory and its voice.
 pub struct Agent<'s> {
@@ -167,7 +171,30 @@ impl<'s> Agent<'s> {
     }
 
     /// The current valid features, copied: the reply takes seconds, and the memory keeps its own copy.
+    /// Expired features are never used (`latest` gives only a valid entry's sample). When the entry is valid
+    /// but its sample has not reached this reader yet (it subscribed after that sample was sent, as right
+    /// after a start), the next frames are waited for, briefly.
     fn read_features(&mut self) -> Option<Seen> {
+        for _ in 0..FEATURE_RETRIES {
+            let valid = self
+                .space
+                .entry(keys::FEATURES)
+                .is_some_and(|slot| slot.header.is_valid(clock::now_ns()));
+            if !valid {
+                return None;
+            }
+            if let Some(seen) = self.read_features_once() {
+                return Some(seen);
+            }
+            std::thread::sleep(FEATURE_RETRY_PAUSE);
+        }
+        tracing::warn!(
+            "`features` is valid but none of its samples reached the controller in time; answering as blind"
+        );
+        None
+    }
+
+    fn read_features_once(&mut self) -> Option<Seen> {
         let now = clock::now_ns();
         match self.features.latest() {
             Ok(Some(view)) => {

@@ -347,7 +347,9 @@ impl Calibrated {
 
     fn derive(&self) -> Option<f32> {
         let len = self.labels.len();
-        let sample: Vec<usize> = (0..len.min(SAMPLE)).map(|t| t * len / len.min(SAMPLE)).collect();
+        let sample: Vec<usize> = (0..len.min(SAMPLE))
+            .map(|t| t * len / len.min(SAMPLE))
+            .collect();
         let row = |j: usize| &self.rows[j * self.dim..(j + 1) * self.dim];
         let sim = |a: usize, b: usize| -> f64 {
             row(a).iter().zip(row(b)).map(|(x, y)| x * y).sum::<f32>() as f64
@@ -414,7 +416,8 @@ fn upper_quantile(tail: f64) -> f64 {
                         + t * (-0.186_288_06
                             + t * (0.278_868_07
                                 + t * (-1.135_203_98
-                                    + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+                                    + t * (1.488_515_87
+                                        + t * (-0.822_152_23 + t * 0.170_872_77))))))));
         let r = t * poly.exp();
         if x >= 0.0 {
             r

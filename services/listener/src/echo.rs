@@ -51,7 +51,7 @@ impl Echo {
             self.last_scan = Some(Instant::now());
             for p in self.list() {
                 if self.seen.insert(p.clone()) {
-                    match speech::wav::load(&p) {
+                    match hear(&p) {
                         Ok(samples) => {
                             tracing::debug!("hearing the robot's voice from {}", p.display());
                             self.pending.extend(samples);
@@ -68,4 +68,16 @@ impl Echo {
             }
         }
     }
+}
+
+/// The file's sound at the listener's 16 kHz: the voice writes at the synthesiser's own rate (espeak-ng: 22,050 Hz),
+/// and a microphone hears a loudspeaker whatever rate it plays.
+fn hear(path: &std::path::Path) -> Result<Vec<i16>, String> {
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let (samples, rate) =
+        speech::wav::decode_stream(std::io::BufReader::new(file), path).map_err(|e| e.to_string())?;
+    if rate == speech::wav::SAMPLE_RATE {
+        return Ok(samples);
+    }
+    speech::resample::resample_i16(&samples, rate, speech::wav::SAMPLE_RATE).map_err(|e| e.to_string())
 }

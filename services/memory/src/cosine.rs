@@ -13,7 +13,7 @@
 //!   object. Below that the answer is no idea. So the threshold follows the backbone, the
 //!   feature normalisation and the number of names, with one setting α (the accepted rate of unknown objects
 //!   named wrongly), instead of a constant tuned for one model.
-//! - Whitening (`whiten = λ`, on by default): once two names are known, features are compared after a
+//! - Whitening (`whiten = λ`, on by default): once four names are known, features are compared after a
 //!   shrinkage whitening estimated from the stored keys (see [`crate::whiten`]), which damps the few directions
 //!   that dominate every feature of a backbone; it subsumes centring. The no-idea threshold is then calibrated
 //!   out of sample, leaving one name out at a time (the whitening fitted without it, its keys asked against
@@ -80,6 +80,10 @@ impl Default for CosineConfig {
 /// Keys of different names sampled for the adaptive threshold: enough pairs (≈ 32,000) for a stable mean
 /// and deviation, few enough to cost a few milliseconds at any memory size.
 const THRESHOLD_SAMPLE: usize = 256;
+/// Whitening starts with this many names: with fewer, what they share cannot be told from what tells them apart
+/// (three centred keys are always 120° apart), and leaving one out to calibrate the threshold would leave too
+/// few; until then features are compared as they are.
+const WHITEN_NAMES: usize = 4;
 /// With whitening, at most this many names are left out in turn to calibrate the threshold.
 const CALIBRATION_NAMES: usize = 12;
 
@@ -92,7 +96,7 @@ struct Derived {
     rows: Vec<f32>,
     /// The current no-idea threshold on cosine similarity.
     threshold: f32,
-    /// The whitening in use (replaces the centre), once two names are known.
+    /// The whitening in use (replaces the centre), once [`WHITEN_NAMES`] names are known.
     whitening: Option<Whitening>,
 }
 
@@ -155,12 +159,30 @@ impl CosineMemory {
         }
         let index = self.set.push(name, feature)?;
         self.extend_or_reset(feature);
-        let derived = self.derived();
-        let Ok(unit) = project(derived, feature) else {
-            return Ok(());
+        let sims = if self.config.whiten.is_some() {
+            // "The same view" is judged on the features as they are: a whitening fitted on two near-identical
+            // keys would magnify the camera's jitter between them into a difference.
+            let unit = unit_of(feature.to_vec());
+            (0..self.set.len())
+                .map(|j| {
+                    let key = self.set.key(j);
+                    let norm = kernel::dot(key, key).sqrt();
+                    if norm > 0.0 {
+                        kernel::dot(key, &unit) / norm
+                    } else {
+                        0.0
+                    }
+                })
+                .collect::<Vec<f32>>()
+        } else {
+            let derived = self.derived();
+            let Ok(unit) = project(derived, feature) else {
+                return Ok(());
+            };
+            let mut sims = vec![0f32; self.set.len()];
+            kernel::dots(&derived.rows, self.set.dim(), &unit, &mut sims);
+            sims
         };
-        let mut sims = vec![0f32; self.set.len()];
-        kernel::dots(&derived.rows, self.set.dim(), &unit, &mut sims);
         let limit = self.config.duplicate_similarity;
         let labels = self.set.labels().to_vec();
         let removed = self
@@ -210,14 +232,21 @@ fn fit_whitening(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<W
 
 fn unit_of(mut v: Vec<f32>) -> Vec<f32> {
     let norm = kernel::dot(&v, &v).sqrt();
-    let scale = if norm > 0.0 && norm.is_finite() { 1.0 / norm } else { 0.0 };
+    let scale = if norm > 0.0 && norm.is_finite() {
+        1.0 / norm
+    } else {
+        0.0
+    };
     v.iter_mut().for_each(|x| *x *= scale);
     v
 }
 
 fn derive(config: &CosineConfig, set: &Associations) -> Derived {
     let dim = set.dim();
-    if let Some(shrinkage) = config.whiten.filter(|_| set.vocabulary().len() >= 2) {
+    if let Some(shrinkage) = config
+        .whiten
+        .filter(|_| set.vocabulary().len() >= WHITEN_NAMES)
+    {
         let all: Vec<usize> = (0..set.len()).collect();
         if let Some(whitening) = fit_whitening(set, &all, shrinkage) {
             let mut rows = Vec::with_capacity(set.len() * dim);
@@ -274,7 +303,7 @@ fn threshold(config: &CosineConfig, derived: &Derived, set: &Associations) -> f3
             floor,
         } => {
             let t = match (&derived.whitening, config.whiten) {
-                (Some(_), Some(shrinkage)) if set.vocabulary().len() >= 4 => {
+                (Some(_), Some(shrinkage)) => {
                     leave_one_out_threshold(set, shrinkage, false_accept as f64)
                 }
                 _ => adaptive_threshold(derived, set, false_accept as f64),

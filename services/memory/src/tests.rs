@@ -512,3 +512,28 @@ mod store {
         assert!(err.to_string().contains("vision model"));
     }
 }
+
+#[test]
+fn a_correction_of_a_jittered_view_replaces_the_wrong_name_with_whitening() {
+    // The same view seen twice a moment apart (camera jitter only): "This is a dog." then "No, this is a cat.".
+    let mut world = World::new(3, 9);
+    let mut rng = StdRng::seed_from_u64(10);
+    let base = world.view(0);
+    let jittered = |rng: &mut StdRng| -> Vec<f32> {
+        let n = gaussian(rng, DIM, 0.05);
+        base.iter().zip(n).map(|(a, b)| a + b).collect()
+    };
+    let mut memory = MemoryConfig::default().build_empty(DIM).unwrap();
+    memory.teach("dog", &jittered(&mut rng)).unwrap();
+    memory.correct("cat", &jittered(&mut rng)).unwrap();
+    assert_eq!(
+        memory.len(),
+        1,
+        "the wrong name's key of the same view is gone"
+    );
+    memory.teach("cup", &world.view(1)).unwrap();
+    memory.teach("pot", &world.view(2)).unwrap();
+    for _ in 0..5 {
+        assert_eq!(memory.ask(&jittered(&mut rng)).unwrap().name(), Some("cat"));
+    }
+}

@@ -187,7 +187,12 @@ mod tests {
         let keys: Vec<Vec<f32>> = (0..8)
             .map(|i| {
                 let s = if i % 2 == 0 { 1.0 } else { -1.0 };
-                vec![1.0 + 0.5 * s, 0.1 * ((i % 3) as f32 - 1.0), 0.1 * ((i % 4) as f32 - 1.5), 1.0]
+                vec![
+                    1.0 + 0.5 * s,
+                    0.1 * ((i % 3) as f32 - 1.0),
+                    0.1 * ((i % 4) as f32 - 1.5),
+                    1.0,
+                ]
             })
             .collect();
         let w = Whitening::fit(keys.iter().map(Vec::as_slice), 4, 0.5).unwrap();
