@@ -167,7 +167,8 @@ impl TestDomain {
         let tag: String = tag
             .chars()
             .filter(|c| c.is_ascii_alphanumeric())
-            .take(12)
+            // t<pid>-<n>-<tag> stays within shared::domain::MAX_DOMAIN_LEN (24) for any pid.
+            .take(10)
             .collect();
         let name = format!("t{}-{n}-{tag}", std::process::id());
         let domain = Domain::new(&name).unwrap_or_else(|e| panic!("test domain {name}: {e}"));

@@ -2,7 +2,7 @@
 //! once forever backed off and given up while the rest keeps running, `restart NAME`, `swap NAME`, and clear
 //! messages for a malformed file, an unknown agent name and a missing binary. Each test has its own domain.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use whatisthis::{bin_dir, json_line, Output, TestDomain};
@@ -38,7 +38,7 @@ fn process_set(td: &TestDomain, agents: &str) -> PathBuf {
     path
 }
 
-fn up<'a>(td: &'a TestDomain, config: &PathBuf) -> (Up<'a>, Output) {
+fn up<'a>(td: &'a TestDomain, config: &Path) -> (Up<'a>, Output) {
     let out = td
         .run("supervisor", &["up", "--config", config.to_str().unwrap()])
         .no_panic();

@@ -10,8 +10,10 @@ pub const DOMAIN_ENV: &str = "WHATISTHIS_DOMAIN";
 /// The domain used when neither `--domain` nor `WHATISTHIS_DOMAIN` is set.
 pub const DEFAULT_DOMAIN: &str = "default";
 
-/// Longest domain name; keeps iceoryx2 file names well under the file-name limit.
-pub const MAX_DOMAIN_LEN: usize = 32;
+/// Longest domain name. iceoryx2 builds the names of its event files from the prefix and the service name; with
+/// our longest service names a 26-character domain already makes the daemon's wake-up listener fail to be created,
+/// so the limit keeps a margin below that.
+pub const MAX_DOMAIN_LEN: usize = 24;
 
 /// A validated domain name.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]

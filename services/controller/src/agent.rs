@@ -247,8 +247,13 @@ impl<'s> Agent<'s> {
                 .write(keys::DIALOGUE, dialogue_line(heard, say).as_str()),
             "write `dialogue`",
         );
-        note(self.space.write(keys::SPEAKING, true), "set `speaking`");
-        let spoken = self.voice.speak(say).map_err(|e| e.to_string());
+        let space = self.space;
+        let spoken = self
+            .voice
+            .speak(say, || {
+                note(space.write(keys::SPEAKING, true), "set `speaking`")
+            })
+            .map_err(|e| e.to_string());
         note(self.space.write(keys::SPEAKING, false), "clear `speaking`");
         if let Err(e) = &spoken {
             tracing::error!("the reply {say:?} could not be voiced: {e}");

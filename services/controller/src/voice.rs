@@ -86,11 +86,12 @@ impl RobotVoice {
         Ok(sound_length(samples.len(), rate))
     }
 
-    /// Says `text` and returns when the sound has ended (or would have, for `none` and `file:`).
-    pub fn speak(&self, text: &str) -> Result<Spoken, VoiceError> {
+    /// Says `text` and returns when the sound has ended (or would have, for `none` and `file:`); `on_start` is
+    /// called once when the sound starts (synthesis done, the device playing), so `speaking` means "heard".
+    pub fn speak(&self, text: &str, on_start: impl FnOnce()) -> Result<Spoken, VoiceError> {
         match &self.choice {
             VoiceChoice::Espeak => {
-                let report = self.voice.speak(text)?;
+                let report = self.voice.speak_with(text, on_start)?;
                 let output = match report.output {
                     Output::Device(name) => format!("device {name}"),
                     Output::File(path) => format!("file {}", path.display()),
@@ -106,7 +107,9 @@ impl RobotVoice {
                 let started = Instant::now();
                 let (samples, rate) = self.voice.synthesize(text)?;
                 let duration = sound_length(samples.len(), rate);
-                pace(started, duration);
+                let sounding = Instant::now();
+                on_start();
+                pace(sounding, duration);
                 Ok(Spoken {
                     duration,
                     blocked: started.elapsed(),
@@ -124,7 +127,9 @@ impl RobotVoice {
                         reason: e.to_string(),
                     }
                 })?;
-                pace(started, duration);
+                let sounding = Instant::now();
+                on_start();
+                pace(sounding, duration);
                 Ok(Spoken {
                     duration,
                     blocked: started.elapsed(),

@@ -74,10 +74,11 @@ impl Echo {
 /// and a microphone hears a loudspeaker whatever rate it plays.
 fn hear(path: &std::path::Path) -> Result<Vec<i16>, String> {
     let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let (samples, rate) =
-        speech::wav::decode_stream(std::io::BufReader::new(file), path).map_err(|e| e.to_string())?;
+    let (samples, rate) = speech::wav::decode_stream(std::io::BufReader::new(file), path)
+        .map_err(|e| e.to_string())?;
     if rate == speech::wav::SAMPLE_RATE {
         return Ok(samples);
     }
-    speech::resample::resample_i16(&samples, rate, speech::wav::SAMPLE_RATE).map_err(|e| e.to_string())
+    speech::resample::resample_i16(&samples, rate, speech::wav::SAMPLE_RATE)
+        .map_err(|e| e.to_string())
 }

@@ -46,7 +46,15 @@ pub enum NoIdeaRule {
         false_accept: f32,
         /// The threshold never goes below this, and it is the threshold while fewer than two names are known.
         floor: f32,
+        /// β: the accepted share of new views of taught objects answered "no idea" (0 < β < 1); the threshold
+        /// is lowered until that holds, as estimated from the stored keys (see the module documentation).
+        #[serde(default = "default_false_reject")]
+        false_reject: f32,
     },
+}
+
+fn default_false_reject() -> f32 {
+    0.1
 }
 
 /// Settings of our memory.
@@ -70,6 +78,7 @@ impl Default for CosineConfig {
             no_idea: NoIdeaRule::Adaptive {
                 false_accept: 0.05,
                 floor: 0.0,
+                false_reject: default_false_reject(),
             },
             duplicate_similarity: 0.98,
             whiten: Some(0.5),
@@ -208,8 +217,18 @@ fn check_config(config: &CosineConfig) -> Result<(), MemoryError> {
         NoIdeaRule::Adaptive {
             false_accept,
             floor,
-        } if false_accept > 0.0 && false_accept < 1.0 && floor.is_finite() => Ok(()),
-        NoIdeaRule::Adaptive { .. } => bad("false_accept must be between 0 and 1 and floor finite"),
+            false_reject,
+        } if false_accept > 0.0
+            && false_accept < 1.0
+            && false_reject > 0.0
+            && false_reject < 1.0
+            && floor.is_finite() =>
+        {
+            Ok(())
+        }
+        NoIdeaRule::Adaptive { .. } => {
+            bad("false_accept and false_reject must be between 0 and 1 and floor finite")
+        }
     }?;
     match config.whiten {
         Some(l) if !(l > 0.0 && l <= 1.0) => bad("whiten (the shrinkage) must be in (0, 1]"),
@@ -301,11 +320,16 @@ fn threshold(config: &CosineConfig, derived: &Derived, set: &Associations) -> f3
         NoIdeaRule::Adaptive {
             false_accept,
             floor,
+            false_reject,
         } => {
             let t = match (&derived.whitening, config.whiten) {
-                (Some(_), Some(shrinkage)) => {
-                    leave_one_out_threshold(set, shrinkage, false_accept as f64)
-                }
+                (Some(_), Some(shrinkage)) => leave_one_out_threshold(
+                    derived,
+                    set,
+                    shrinkage,
+                    false_accept as f64,
+                    false_reject as f64,
+                ),
                 _ => adaptive_threshold(derived, set, false_accept as f64),
             };
             t.map_or(floor, |t| t.max(floor))
@@ -387,11 +411,22 @@ fn adaptive_threshold(derived: &Derived, set: &Associations, false_accept: f64) 
 /// The adaptive threshold with whitening, out of sample: in turn, each of up to [`CALIBRATION_NAMES`] names is
 /// left out, the whitening is fitted on the (sampled) keys of the others, and the left-out name's keys are
 /// asked against theirs — exactly "an object never taught against this memory", one name smaller.
-fn leave_one_out_threshold(set: &Associations, shrinkage: f32, false_accept: f64) -> Option<f32> {
+///
+/// That gives the α threshold (an unknown object is named with probability about α), which is then lowered so
+/// that at most a share β of new views of *taught* objects is refused ([`known_refusal_bound`]).
+fn leave_one_out_threshold(
+    derived: &Derived,
+    set: &Associations,
+    shrinkage: f32,
+    false_accept: f64,
+    false_reject: f64,
+) -> Option<f32> {
     let labels = set.labels();
     let names = set.vocabulary().len();
     let all_names: Vec<usize> = (0..names).collect();
     let mut sims = Vec::new();
+    // The best similarity of each left-out key: what a never-taught object reaches against this memory.
+    let mut unknown_best = Vec::new();
     for left_out in spread(&all_names, CALIBRATION_NAMES) {
         let (asked, stored): (Vec<usize>, Vec<usize>) =
             (0..set.len()).partition(|&j| labels[j] as usize == left_out);
@@ -404,12 +439,80 @@ fn leave_one_out_threshold(set: &Associations, shrinkage: f32, false_accept: f64
             .collect();
         for q in spread(&asked, 4) {
             let q = unit_of(whitening.apply(set.key(q)));
+            let before = sims.len();
             sims.extend(rows.iter().map(|r| kernel::dot(r, &q) as f64));
+            let best = sims[before..]
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max);
+            if best.is_finite() {
+                unknown_best.push(best);
+            }
         }
     }
     // After whitening, what keys of one name share is damped and what is left of each is mostly its own: an
     // unknown object's best similarity is the best of about as many draws as there are keys.
-    tail_threshold(sims, set.len().max(names), false_accept)
+    let unknown_rule = tail_threshold(sims, set.len().max(names), false_accept)?;
+    let bound = known_refusal_bound(derived, set, unknown_best, false_reject);
+    Some(bound.map_or(unknown_rule, |b| unknown_rule.min(b)))
+}
+
+/// Same-name pairs needed before their spread, rather than the worst case, bounds the refusals of taught objects.
+const KNOWN_SAMPLES: usize = 8;
+
+/// The highest threshold at which at most a share β of new views of taught objects is expected to be refused.
+///
+/// - Where names have several keys, each such key is a new view of a taught object as seen from the others:
+///   its similarity to the nearest other key of its own name is a sample of what a known object reaches, and
+///   the threshold is at most its β-quantile.
+/// - Where (almost) every name has one key, the memory has no evidence of how far views of one object spread.
+///   It then assumes only that a taught object's new view is at least as similar to the memory as a
+///   never-taught object is (the worst case: features that cannot tell objects apart), and the threshold is at
+///   most the β-quantile of the never-taught objects' best similarities (`unknown_best`). So refusals of taught
+///   objects stay below β even where the features separate nothing, and "no idea" is kept for what is less
+///   like this memory than nearly every other object — a photo unlike anything taught.
+fn known_refusal_bound(
+    derived: &Derived,
+    set: &Associations,
+    mut unknown_best: Vec<f64>,
+    false_reject: f64,
+) -> Option<f32> {
+    let labels = set.labels();
+    let dim = set.dim();
+    let row = |j: usize| &derived.rows[j * dim..(j + 1) * dim];
+    let mut counts = vec![0usize; set.vocabulary().len()];
+    for &l in labels {
+        counts[l as usize] += 1;
+    }
+    let several: Vec<usize> = (0..set.len())
+        .filter(|&j| counts[labels[j] as usize] >= 2)
+        .collect();
+    let mut known_best: Vec<f64> = spread(&several, THRESHOLD_SAMPLE)
+        .into_iter()
+        .map(|j| {
+            (0..set.len())
+                .filter(|&k| k != j && labels[k] == labels[j])
+                .map(|k| kernel::dot(row(j), row(k)) as f64)
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .filter(|s| s.is_finite())
+        .collect();
+    let sample = if known_best.len() >= KNOWN_SAMPLES {
+        &mut known_best
+    } else {
+        &mut unknown_best
+    };
+    quantile_of(sample, false_reject).map(|q| q as f32)
+}
+
+/// The `p`-quantile (lower order statistic) of `values`, or `None` when empty.
+fn quantile_of(values: &mut [f64], p: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let at = ((p * values.len() as f64).floor() as usize).min(values.len() - 1);
+    let (_, value, _) = values.select_nth_unstable_by(at, f64::total_cmp);
+    Some(*value)
 }
 
 /// μ + z·σ (median and scaled MAD of `sims`) for the best of `names` draws, capped; `None` without samples.
