@@ -91,7 +91,9 @@ pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Waits for each write and records how long after the writer stamped it the sample was in hand.
+/// Waits for each write and records how long after the writer stamped it the sample was in hand, until the
+/// writer's last sample (seq `count`: a writer numbers its samples from 1) has arrived; writes that came too close
+/// together to wake the reader once each are not in the histogram.
 pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
     let mut hist = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
     let start = Instant::now();
@@ -103,7 +105,7 @@ pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
             let mut r = space.payload_reader::<Features>(&a.key)?;
             let t = r.trigger()?;
             println!("{}", json!({"ready": true}));
-            while seen < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+            while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
                 if t.wait(Duration::from_millis(100))? == 0 {
                     continue;
                 }
@@ -123,7 +125,7 @@ pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
             let mut r = space.payload_reader::<Frame>(&a.key)?;
             let t = r.trigger()?;
             println!("{}", json!({"ready": true}));
-            while seen < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+            while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
                 if t.wait(Duration::from_millis(100))? == 0 {
                     continue;
                 }

@@ -86,7 +86,7 @@ impl MemoryChoice {
     pub fn describe(self) -> &'static str {
         match self {
             MemoryChoice::Default => {
-                "memory crate `default` (cosine after shrinkage whitening λ = 0.5, adaptive no-idea threshold α = 0.05)"
+                "memory crate `default` (cosine after shrinkage whitening λ = 0.5, no-idea threshold α = 0.05 bounded to refuse ≤ β = 0.1 of taught objects)"
             }
             MemoryChoice::DefaultPlain => "memory crate `default` with `whiten` off (plain cosine)",
             MemoryChoice::Paper => "memory crate `paper` (φ = 0.2, no threshold: 16 names decodable)",

@@ -18,7 +18,10 @@
 //!   that dominate every feature of a backbone; it subsumes centring. The no-idea threshold is then calibrated
 //!   out of sample, leaving one name out at a time (the whitening fitted without it, its keys asked against
 //!   the others'), since keys compared in a transform fitted on themselves look more different from each
-//!   other than a new object looks from them.
+//!   other than a new object looks from them. That threshold is then lowered so that at most a share β
+//!   (`false_reject`) of new views of taught objects is expected to be refused: estimated from the left-out
+//!   names' own keys where names have several, and otherwise, in the worst case of features that tell nothing
+//!   apart, from the left-out names' best similarities (see `known_refusal_bound`).
 //! - Corrections add the new key like a teaching, and remove keys of other names that are near duplicates of
 //!   it (similarity ≥ `duplicate_similarity`): the same view cannot be two things, and the user's latest word
 //!   wins. Keys of other names further away stay; the new key is nearer to the corrected view than any of
@@ -324,7 +327,6 @@ fn threshold(config: &CosineConfig, derived: &Derived, set: &Associations) -> f3
         } => {
             let t = match (&derived.whitening, config.whiten) {
                 (Some(_), Some(shrinkage)) => leave_one_out_threshold(
-                    derived,
                     set,
                     shrinkage,
                     false_accept as f64,
@@ -415,7 +417,6 @@ fn adaptive_threshold(derived: &Derived, set: &Associations, false_accept: f64) 
 /// That gives the α threshold (an unknown object is named with probability about α), which is then lowered so
 /// that at most a share β of new views of *taught* objects is refused ([`known_refusal_bound`]).
 fn leave_one_out_threshold(
-    derived: &Derived,
     set: &Associations,
     shrinkage: f32,
     false_accept: f64,
@@ -427,6 +428,9 @@ fn leave_one_out_threshold(
     let mut sims = Vec::new();
     // The best similarity of each left-out key: what a never-taught object reaches against this memory.
     let mut unknown_best = Vec::new();
+    // For a left-out name with several keys, each key's best similarity to its other keys, both unseen by the
+    // whitening: what a new view of a taught object reaches against its own name.
+    let mut known_best = Vec::new();
     for left_out in spread(&all_names, CALIBRATION_NAMES) {
         let (asked, stored): (Vec<usize>, Vec<usize>) =
             (0..set.len()).partition(|&j| labels[j] as usize == left_out);
@@ -437,10 +441,26 @@ fn leave_one_out_threshold(
             .iter()
             .map(|&j| unit_of(whitening.apply(set.key(j))))
             .collect();
-        for q in spread(&asked, 4) {
-            let q = unit_of(whitening.apply(set.key(q)));
+        let own: Vec<Vec<f32>> = spread(&asked, 8)
+            .iter()
+            .map(|&j| unit_of(whitening.apply(set.key(j))))
+            .collect();
+        for (i, q) in own.iter().enumerate() {
+            let best_own = own
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k != i)
+                .map(|(_, r)| kernel::dot(r, q) as f64)
+                .fold(f64::NEG_INFINITY, f64::max);
+            if best_own.is_finite() {
+                known_best.push(best_own);
+            }
+            if i % 2 == 1 {
+                // Half of them (at most four) are asked against the other names, as before.
+                continue;
+            }
             let before = sims.len();
-            sims.extend(rows.iter().map(|r| kernel::dot(r, &q) as f64));
+            sims.extend(rows.iter().map(|r| kernel::dot(r, q) as f64));
             let best = sims[before..]
                 .iter()
                 .copied()
@@ -453,7 +473,7 @@ fn leave_one_out_threshold(
     // After whitening, what keys of one name share is damped and what is left of each is mostly its own: an
     // unknown object's best similarity is the best of about as many draws as there are keys.
     let unknown_rule = tail_threshold(sims, set.len().max(names), false_accept)?;
-    let bound = known_refusal_bound(derived, set, unknown_best, false_reject);
+    let bound = known_refusal_bound(known_best, unknown_best, false_reject);
     Some(bound.map_or(unknown_rule, |b| unknown_rule.min(b)))
 }
 
@@ -463,44 +483,30 @@ const KNOWN_SAMPLES: usize = 8;
 /// The highest threshold at which at most a share β of new views of taught objects is expected to be refused.
 ///
 /// - Where names have several keys, each such key is a new view of a taught object as seen from the others:
-///   its similarity to the nearest other key of its own name is a sample of what a known object reaches, and
-///   the threshold is at most its β-quantile.
+///   its similarity to the nearest other key of its own name (`known_best`, out of sample: the name left out
+///   of the whitening) is a sample of what a known object reaches, and the threshold is at most its
+///   β-quantile.
 /// - Where (almost) every name has one key, the memory has no evidence of how far views of one object spread.
 ///   It then assumes only that a taught object's new view is at least as similar to the memory as a
 ///   never-taught object is (the worst case: features that cannot tell objects apart), and the threshold is at
 ///   most the β-quantile of the never-taught objects' best similarities (`unknown_best`). So refusals of taught
 ///   objects stay below β even where the features separate nothing, and "no idea" is kept for what is less
 ///   like this memory than nearly every other object — a photo unlike anything taught.
+/// - With fewer than 1/β samples of either kind (fewer than ten names at β = 0.1) there is no bound.
 fn known_refusal_bound(
-    derived: &Derived,
-    set: &Associations,
+    mut known_best: Vec<f64>,
     mut unknown_best: Vec<f64>,
     false_reject: f64,
 ) -> Option<f32> {
-    let labels = set.labels();
-    let dim = set.dim();
-    let row = |j: usize| &derived.rows[j * dim..(j + 1) * dim];
-    let mut counts = vec![0usize; set.vocabulary().len()];
-    for &l in labels {
-        counts[l as usize] += 1;
-    }
-    let several: Vec<usize> = (0..set.len())
-        .filter(|&j| counts[labels[j] as usize] >= 2)
-        .collect();
-    let mut known_best: Vec<f64> = spread(&several, THRESHOLD_SAMPLE)
-        .into_iter()
-        .map(|j| {
-            (0..set.len())
-                .filter(|&k| k != j && labels[k] == labels[j])
-                .map(|k| kernel::dot(row(j), row(k)) as f64)
-                .fold(f64::NEG_INFINITY, f64::max)
-        })
-        .filter(|s| s.is_finite())
-        .collect();
-    let sample = if known_best.len() >= KNOWN_SAMPLES {
+    // A β-quantile cannot be told from fewer than 1/β samples (with 5 names, the lowest of 5 is the
+    // 20 % point at best): until then the α rule alone decides.
+    let needed = (1.0 / false_reject).ceil() as usize;
+    let sample = if known_best.len() >= needed.max(KNOWN_SAMPLES) {
         &mut known_best
-    } else {
+    } else if unknown_best.len() >= needed {
         &mut unknown_best
+    } else {
+        return None;
     };
     quantile_of(sample, false_reject).map(|q| q as f32)
 }

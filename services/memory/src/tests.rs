@@ -394,9 +394,12 @@ fn centring_keeps_answers_right() {
         ..CosineConfig::default()
     };
     let mut memory = CosineMemory::new(config, Associations::new(DIM).unwrap()).unwrap();
+    // Two views per name: the memory sees how close views of one object are, so it can refuse a stranger.
     for k in 0..8 {
-        let view = world.view(k);
-        memory.teach(&name(k), &view).unwrap();
+        for _ in 0..2 {
+            let view = world.view(k);
+            memory.teach(&name(k), &view).unwrap();
+        }
     }
     for k in 0..8 {
         let view = world.view(k);
@@ -405,6 +408,32 @@ fn centring_keeps_answers_right() {
     let stranger = world.stranger();
     assert!(memory.ask(&stranger).unwrap().name().is_none());
     assert!(memory.threshold() > 0.0);
+}
+
+#[test]
+fn one_key_per_name_refuses_few_taught_objects() {
+    // One view per name: nothing shows how far views of one object spread, so the threshold may refuse at
+    // most a share β (0.1) of what never-taught objects reach, and new views of taught objects are named.
+    let mut world = World::new(12, 7);
+    let mut memory = MemoryConfig::default().build_empty(DIM).unwrap();
+    for k in 0..12 {
+        let view = world.view(k);
+        memory.teach(&name(k), &view).unwrap();
+    }
+    let mut refused = 0;
+    for k in 0..12 {
+        for _ in 0..4 {
+            let view = world.view(k);
+            match memory.ask(&view).unwrap().name() {
+                Some(n) => assert_eq!(n, name(k)),
+                None => refused += 1,
+            }
+        }
+    }
+    assert!(
+        refused <= 5,
+        "{refused} of 48 views of taught objects refused"
+    );
 }
 
 mod store {
