@@ -55,6 +55,26 @@ struct Args {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long)]
     domain: Option<String>,
+    /// Scheduling niceness (0–19) to run at: the model would otherwise take every core it can from the
+    /// transcriber, whose latency the user hears, while a skipped frame costs nothing (the newest is taken).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
+    nice: i32,
+}
+
+/// Lowers this process's scheduling priority by `nice`.
+fn be_nice(nice: i32) -> anyhow::Result<()> {
+    if nice == 0 {
+        return Ok(());
+    }
+    // SAFETY: setpriority(2) on this process (who = 0); no memory is passed.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    if rc != 0 {
+        anyhow::bail!(
+            "cannot lower perception's priority to nice {nice}: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 fn parse_feature(s: &str) -> Result<FeatureSelect, String> {
@@ -86,6 +106,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         priority: args.priority,
         report_every: Duration::from_secs_f64(args.report_every.max(0.1)),
     };
+    be_nice(args.nice)?;
     // The model first: a missing runtime or a bad model is reported without waiting for the daemon.
     let mut embedder = perception::load_embedder(&options)?;
     if let Some(n) = args.bench {
