@@ -231,19 +231,11 @@ impl TestDomain {
 
     /// Starts `bin args…` in the background; its stdout is readable with [`Proc::read_line`].
     pub fn spawn_piped(&self, bin_name: &str, args: &[&str]) -> Proc {
-        let mut child = self
-            .command(bin_name)
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {bin_name}: {e}"));
-        let stdout = child.stdout.take().map(BufReader::new);
-        Proc {
-            name: bin_name.to_owned(),
-            child,
-            stdout,
-        }
+        self.spawn_with(
+            self.command(bin_name).args(args),
+            bin_name,
+            Stdio::inherit(),
+        )
     }
 
     /// Starts `bin args…` in the background with its stderr (its log, at `RUST_LOG=info`) going to `log`, which
@@ -251,12 +243,15 @@ impl TestDomain {
     pub fn spawn_logged(&self, bin_name: &str, args: &[&str], log: &std::path::Path) -> Proc {
         let file = std::fs::File::create(log)
             .unwrap_or_else(|e| panic!("cannot create the log {}: {e}", log.display()));
-        let mut child = self
-            .command(bin_name)
-            .args(args)
-            .env("RUST_LOG", "info")
+        let mut command = self.command(bin_name);
+        command.args(args).env("RUST_LOG", "info");
+        self.spawn_with(&mut command, bin_name, Stdio::from(file))
+    }
+
+    fn spawn_with(&self, command: &mut Command, bin_name: &str, stderr: Stdio) -> Proc {
+        let mut child = command
             .stdout(Stdio::piped())
-            .stderr(file)
+            .stderr(stderr)
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {bin_name}: {e}"));
         let stdout = child.stdout.take().map(BufReader::new);

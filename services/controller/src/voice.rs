@@ -103,40 +103,42 @@ impl RobotVoice {
                     output,
                 })
             }
-            VoiceChoice::Silent => {
-                let started = Instant::now();
-                let (samples, rate) = self.voice.synthesize(text)?;
-                let duration = sound_length(samples.len(), rate);
-                let sounding = Instant::now();
-                on_start();
-                pace(sounding, duration);
-                Ok(Spoken {
-                    duration,
-                    blocked: started.elapsed(),
-                    output: "discarded (--voice none)".to_owned(),
-                })
-            }
-            VoiceChoice::File(dir) => {
-                let started = Instant::now();
-                let (samples, rate) = self.voice.synthesize(text)?;
-                let duration = sound_length(samples.len(), rate);
+            VoiceChoice::Silent => self.paced(text, on_start, |_, _| {
+                Ok("discarded (--voice none)".to_owned())
+            }),
+            VoiceChoice::File(dir) => self.paced(text, on_start, |samples, rate| {
                 let path = self.next_file(dir)?;
-                speech::wav::write(&path, &samples, rate).map_err(|e| {
+                speech::wav::write(&path, samples, rate).map_err(|e| {
                     VoiceError::FallbackWrite {
                         dir: dir.clone(),
                         reason: e.to_string(),
                     }
                 })?;
-                let sounding = Instant::now();
-                on_start();
-                pace(sounding, duration);
-                Ok(Spoken {
-                    duration,
-                    blocked: started.elapsed(),
-                    output: format!("file {}", path.display()),
-                })
-            }
+                Ok(format!("file {}", path.display()))
+            }),
         }
+    }
+
+    /// Synthesizes `text`, hands the sound to `put` (which says where it went), then waits as long as the sound
+    /// lasts, as if it played from the moment `on_start` is called.
+    fn paced(
+        &self,
+        text: &str,
+        on_start: impl FnOnce(),
+        put: impl FnOnce(&[i16], u32) -> Result<String, VoiceError>,
+    ) -> Result<Spoken, VoiceError> {
+        let started = Instant::now();
+        let (samples, rate) = self.voice.synthesize(text)?;
+        let duration = sound_length(samples.len(), rate);
+        let output = put(&samples, rate)?;
+        let sounding = Instant::now();
+        on_start();
+        pace(sounding, duration);
+        Ok(Spoken {
+            duration,
+            blocked: started.elapsed(),
+            output,
+        })
     }
 
     fn next_file(&self, dir: &std::path::Path) -> Result<PathBuf, VoiceError> {
