@@ -160,21 +160,8 @@ impl FolderSource {
             } => {
                 // An unreadable image's slot shows the next readable one, so later images keep their times.
                 for j in (0..n).map(|k| (i + k) % n) {
-                    if bad[j] {
-                        continue;
-                    }
-                    if pending.as_ref().is_some_and(|(k, _)| *k == j) {
+                    if stage(paths, bad, pending, j) {
                         return Ok(now_ns);
-                    }
-                    match decode(&paths[j]) {
-                        Ok(d) => {
-                            *pending = Some((j, d));
-                            return Ok(now_ns);
-                        }
-                        Err(e) => {
-                            tracing::warn!("skipping {}: {e}", paths[j].display());
-                            bad[j] = true;
-                        }
                     }
                 }
                 Err(self.none_decode(n))
@@ -197,21 +184,8 @@ impl FolderSource {
                     bad,
                     pending,
                 } => {
-                    if bad[i] {
-                        continue;
-                    }
-                    if pending.as_ref().is_some_and(|(k, _)| *k == i) {
+                    if stage(paths, bad, pending, i) {
                         return Ok(now_ns);
-                    }
-                    match decode(&paths[i]) {
-                        Ok(d) => {
-                            *pending = Some((i, d));
-                            return Ok(now_ns);
-                        }
-                        Err(e) => {
-                            tracing::warn!("skipping {}: {e}", paths[i].display());
-                            bad[i] = true;
-                        }
                     }
                 }
             }
@@ -329,6 +303,33 @@ fn decode(path: &Path) -> Result<Decoded, String> {
         width,
         height,
     })
+}
+
+/// Makes image `j` the pending one in streamed mode, decoding it unless it already is; an image that does not
+/// decode is marked bad (and skipped from then on). Returns whether image `j` is now pending.
+fn stage(
+    paths: &[PathBuf],
+    bad: &mut [bool],
+    pending: &mut Option<(usize, Decoded)>,
+    j: usize,
+) -> bool {
+    if bad[j] {
+        return false;
+    }
+    if pending.as_ref().is_some_and(|(k, _)| *k == j) {
+        return true;
+    }
+    match decode(&paths[j]) {
+        Ok(d) => {
+            *pending = Some((j, d));
+            true
+        }
+        Err(e) => {
+            tracing::warn!("skipping {}: {e}", paths[j].display());
+            bad[j] = true;
+            false
+        }
+    }
 }
 
 #[cfg(test)]
