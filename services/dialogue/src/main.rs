@@ -223,9 +223,12 @@ fn run(args: &Args) -> anyhow::Result<bool> {
         started_ns: clock::now_ns(),
         json: args.json,
     };
-    // What is on the blackboard already belongs to an earlier dialogue.
+    // What is on the blackboard already belongs to an earlier dialogue — also a reply still waiting for its
+    // speech (a daemon restores the last `dialogue` line from its snapshot), which would otherwise be reported
+    // with the first new exchange.
     watch.sync();
     watch.exchanges.clear();
+    watch.follower = Follower::new();
     tracing::info!("following the dialogue on {domain}");
     if !args.json {
         match &scenario {

@@ -21,7 +21,8 @@ use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, Optimizati
 #[derive(Parser, Debug)]
 #[command(name = "embed", version)]
 struct Args {
-    /// Model to use: a built-in (`dinov2-s14`, `efficientnet-lite0`) or one defined in --model-config.
+    /// Model to use: a built-in (`dinov2-s14`, `dinov2-s14-int8`, `efficientnet-lite0`,
+    /// `efficientnet-lite0-int8`) or one defined in --model-config.
     /// Default: dinov2-s14, or the only model of --model-config.
     #[arg(long)]
     model: Option<String>,
@@ -181,6 +182,7 @@ fn load(args: &Args) -> anyhow::Result<Embedder> {
         spinning: args.spin,
         runtime_library: args.ort_library.clone(),
         batch: if args.dynamic_batch { None } else { Some(1) },
+        ..EmbedderOptions::default()
     };
     Ok(Embedder::load(spec, &options)?)
 }

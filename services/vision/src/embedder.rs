@@ -45,6 +45,9 @@ pub struct EmbedderOptions {
     /// the position-embedding interpolation, about 30 ms of every 1-thread call. [`Embedder::embed_batch`] then
     /// runs frames in chunks of this size.
     pub batch: Option<usize>,
+    /// Folder where an `All`-level load saves its rewritten graph, which the next load of the same file (same
+    /// runtime, batch and CPU) reuses, skipping the rewrites; `None` = off. Default: `$CACHE/optimized`.
+    pub graph_cache: Option<PathBuf>,
 }
 
 impl Default for EmbedderOptions {
@@ -56,6 +59,7 @@ impl Default for EmbedderOptions {
             spinning: false,
             runtime_library: None,
             batch: Some(1),
+            graph_cache: Some(crate::optimized::default_dir()),
         }
     }
 }
@@ -141,39 +145,97 @@ impl Embedder {
             path: path.clone(),
             message,
         };
-        let commit = |options: &EmbedderOptions, batch_override: Option<(&str, usize)>| {
+        let commit = |options: &EmbedderOptions,
+                      batch_override: Option<(&str, usize)>,
+                      file: &Path,
+                      save_to: Option<&Path>| {
             let mut builder = build_session(&environment, options).map_err(&model_error)?;
             if let Some((symbol, n)) = batch_override {
                 builder = builder
                     .with_dimension_override(symbol, n as i64)
                     .map_err(|e| model_error(e.to_string()))?;
             }
+            if let Some(save_to) = save_to {
+                builder = builder
+                    .with_optimized_model_path(save_to)
+                    .map_err(|e| model_error(e.to_string()))?;
+            }
             builder
-                .commit_from_file(&path)
+                .commit_from_file(file)
                 .map_err(|e| model_error(e.to_string()))
         };
-        // The batch dimension's symbol is only known once the graph is loaded, so specialising it takes a first,
-        // unoptimised (cheap) load to read the signature.
-        let probe_options = EmbedderOptions {
-            optimization: Optimization::Disable,
-            threads: 1,
-            ..options.clone()
-        };
-        let first = if options.batch.is_some() {
-            &probe_options
-        } else {
-            options
-        };
-        let mut session = commit(first, None)?;
-        let mut batch = check_signature(&spec, &session)?;
-        match (options.batch, batch.fixed, batch.symbol.clone()) {
-            (Some(n), None, Some(symbol)) => {
-                session = commit(options, Some((&symbol, n.max(1))))?;
-                batch = check_signature(&spec, &session)?;
+        let cached = match (&options.graph_cache, options.optimization) {
+            (Some(dir), Optimization::All) => {
+                let library = options
+                    .runtime_library
+                    .clone()
+                    .unwrap_or_else(crate::runtime::default_runtime_library);
+                crate::optimized::path_for(dir, &path, &library, options.batch.map(|n| n.max(1)))
             }
-            (Some(_), _, _) => session = commit(options, None)?,
-            (None, _, _) => {}
-        }
+            _ => None,
+        };
+        let from_cache = cached
+            .as_deref()
+            .filter(|c| c.is_file())
+            .and_then(|c| load_saved_graph(&spec, options, c, &commit));
+        let (session, batch) = match from_cache {
+            Some(loaded) => loaded,
+            None => {
+                // The final, optimising load saves its graph for the next start; if saving is what fails (a
+                // read-only or full cache), load again without it.
+                let optimising =
+                    |options: &EmbedderOptions, batch_override: Option<(&str, usize)>| {
+                        let Some(target) = cached.as_deref() else {
+                            return commit(options, batch_override, &path, None);
+                        };
+                        let saving = target
+                            .parent()
+                            .is_some_and(|dir| std::fs::create_dir_all(dir).is_ok())
+                            .then(|| crate::optimized::temporary_for(target));
+                        let result = commit(options, batch_override, &path, saving.as_deref());
+                        match (result, saving) {
+                            (Ok(session), Some(tmp)) => {
+                                match std::fs::rename(&tmp, target) {
+                                    Ok(()) => crate::optimized::remove_stale(target),
+                                    Err(e) => {
+                                        tracing::warn!(path = %target.display(), error = %e, "cannot keep the optimised graph");
+                                        let _ = std::fs::remove_file(&tmp);
+                                    }
+                                }
+                                Ok(session)
+                            }
+                            (Err(e), Some(tmp)) => {
+                                let _ = std::fs::remove_file(&tmp);
+                                tracing::warn!(error = %e, "loading while saving the optimised graph failed; loading without saving it");
+                                commit(options, batch_override, &path, None)
+                            }
+                            (result, None) => result,
+                        }
+                    };
+                // The batch dimension's symbol is only known once the graph is loaded, so specialising it takes a
+                // first, unoptimised (cheap) load to read the signature.
+                let probe_options = EmbedderOptions {
+                    optimization: Optimization::Disable,
+                    threads: 1,
+                    ..options.clone()
+                };
+                let mut session = if options.batch.is_some() {
+                    commit(&probe_options, None, &path, None)?
+                } else {
+                    optimising(options, None)?
+                };
+                let mut batch = check_signature(&spec, &session)?;
+                match (options.batch, batch.fixed, batch.symbol.clone()) {
+                    (Some(n), None, Some(symbol)) => {
+                        session = optimising(options, Some((&symbol, n.max(1))))?;
+                        batch = check_signature(&spec, &session)?;
+                    }
+                    (Some(_), _, _) => session = optimising(options, None)?,
+                    (None, _, _) => {}
+                }
+                (session, batch)
+            }
+        };
         let fixed_batch = batch.fixed;
         let run_options = RunOptions::new()
             .map_err(|e| model_error(e.to_string()))?
@@ -360,6 +422,39 @@ fn run_model(
         .map_err(|e| fail(format!("output `{name}`: {e}")))?;
     select_features(spec.feature, shape, data, batch, spec.dim, out)
         .map_err(|m| fail(format!("output `{name}`: {m}")))
+}
+
+/// Loads a graph saved by an earlier optimising load, with rewrites off (it is already rewritten). Anything
+/// amiss — the file unreadable, a signature that differs from the spec, a batch other than the one asked for —
+/// removes the file and returns `None`, and the caller loads the model itself.
+fn load_saved_graph<F>(
+    spec: &ModelSpec,
+    options: &EmbedderOptions,
+    saved: &Path,
+    commit: &F,
+) -> Option<(Session, crate::graph::BatchDim)>
+where
+    F: Fn(&EmbedderOptions, Option<(&str, usize)>, &Path, Option<&Path>) -> Result<Session>,
+{
+    let as_saved = EmbedderOptions {
+        optimization: Optimization::Disable,
+        ..options.clone()
+    };
+    let loaded = commit(&as_saved, None, saved, None).and_then(|session| {
+        let batch = check_signature(spec, &session)?;
+        Ok((session, batch))
+    });
+    let problem = match loaded {
+        Ok((session, batch)) if options.batch.is_none_or(|n| batch.fixed == Some(n.max(1))) => {
+            tracing::debug!(path = %saved.display(), "loaded the saved optimised graph");
+            return Some((session, batch));
+        }
+        Ok(_) => "its batch dimension differs".to_owned(),
+        Err(e) => e.to_string(),
+    };
+    tracing::warn!(path = %saved.display(), %problem, "discarding the saved optimised graph");
+    let _ = std::fs::remove_file(saved);
+    None
 }
 
 #[cfg(test)]

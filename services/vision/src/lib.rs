@@ -28,6 +28,7 @@
 pub mod embedder;
 pub mod error;
 mod graph;
+mod optimized;
 pub mod preprocess;
 pub mod registry;
 pub mod runtime;

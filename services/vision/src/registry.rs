@@ -35,6 +35,7 @@ impl ModelRegistry {
                 ModelSpec::dinov2_s14(),
                 ModelSpec::dinov2_s14_int8(),
                 ModelSpec::efficientnet_lite0(),
+                ModelSpec::efficientnet_lite0_int8(),
             ],
         }
     }
@@ -164,7 +165,7 @@ mod tests {
             lite.resolved_path(),
             shared::paths::models_dir().join("elsewhere.onnx")
         );
-        assert_eq!(registry.names().len(), 4);
+        assert_eq!(registry.names().len(), 5);
     }
 
     #[test]

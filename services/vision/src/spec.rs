@@ -227,6 +227,17 @@ impl ModelSpec {
         }
     }
 
+    /// EfficientNet-Lite0 with int8 weights and activations (static quantisation, calibrated on the sample photos by
+    /// `scripts/fetch-models`): same inputs, outputs and preprocessing as [`Self::efficientnet_lite0`], cosine ≥
+    /// 0.95 to the fp32 features (checked when the file is made).
+    pub fn efficientnet_lite0_int8() -> Self {
+        ModelSpec {
+            name: "efficientnet-lite0-int8".to_owned(),
+            path: PathBuf::from("efficientnet-lite0-int8.onnx"),
+            ..Self::efficientnet_lite0()
+        }
+    }
+
     /// The same model with another feature selection (`--feature`).
     pub fn with_feature(mut self, feature: FeatureSelect) -> Self {
         self.feature = feature;

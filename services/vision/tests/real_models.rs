@@ -9,7 +9,12 @@ use vision::{
     VisionError, FETCH_SCRIPT,
 };
 
-const MODELS: [&str; 3] = ["dinov2-s14", "dinov2-s14-int8", "efficientnet-lite0"];
+const MODELS: [&str; 4] = [
+    "dinov2-s14",
+    "dinov2-s14-int8",
+    "efficientnet-lite0",
+    "efficientnet-lite0-int8",
+];
 
 fn require(path: PathBuf) -> PathBuf {
     assert!(
@@ -33,7 +38,11 @@ fn spec(name: &str) -> ModelSpec {
 }
 
 fn load(spec: ModelSpec) -> Embedder {
-    Embedder::load(spec, &EmbedderOptions::default()).unwrap_or_else(|e| panic!("{e}"))
+    load_with(spec, &EmbedderOptions::default())
+}
+
+fn load_with(spec: ModelSpec, options: &EmbedderOptions) -> Embedder {
+    Embedder::load(spec, options).unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn repo_root() -> PathBuf {
@@ -187,10 +196,24 @@ fn dinov2_int8_matches_python_onnxruntime() {
     matches_python("dinov2-s14-int8", FeatureSelect::Cls, "all");
 }
 
+#[test]
+fn efficientnet_lite0_int8_matches_python_onnxruntime() {
+    matches_python("efficientnet-lite0-int8", FeatureSelect::Cls, "all");
+}
+
+#[test]
+fn dinov2_int8_features_stay_close_to_fp32() {
+    int8_features_stay_close_to_fp32("dinov2-s14", "dinov2-s14-int8", 0.98);
+}
+
+#[test]
+fn efficientnet_lite0_int8_features_stay_close_to_fp32() {
+    int8_features_stay_close_to_fp32("efficientnet-lite0", "efficientnet-lite0-int8", 0.95);
+}
+
 /// The int8 variant's features stay close to the fp32 model's on every sample photo (the quantisation's cost;
 /// what it costs in recognition is the evaluation tool's question).
-#[test]
-fn int8_features_stay_close_to_fp32() {
+fn int8_features_stay_close_to_fp32(fp32_model: &str, int8_model: &str, bound: f64) {
     let names = [
         "astronaut.png",
         "chelsea.png",
@@ -199,8 +222,8 @@ fn int8_features_stay_close_to_fp32() {
         "motorcycle_right.png",
         "rocket.jpg",
     ];
-    let mut fp32 = load(spec("dinov2-s14"));
-    let mut int8 = load(spec("dinov2-s14-int8"));
+    let mut fp32 = load(spec(fp32_model));
+    let mut int8 = load(spec(int8_model));
     let mut lowest = (f64::MAX, "");
     for name in names {
         let p = photo(name);
@@ -211,14 +234,14 @@ fn int8_features_stay_close_to_fp32() {
             .embed_rgb(&p.data, p.width, p.height)
             .unwrap_or_else(|e| panic!("{e}"));
         let c = cosine(&a, &b);
-        eprintln!("cos(fp32, int8) of {name} = {c:.4}");
+        eprintln!("cos({fp32_model}, {int8_model}) of {name} = {c:.4}");
         if c < lowest.0 {
             lowest = (c, name);
         }
     }
     assert!(
-        lowest.0 >= 0.98,
-        "int8 features of {} have cosine {:.4} < 0.98 to fp32",
+        lowest.0 >= bound,
+        "{int8_model} features of {} have cosine {:.4} < {bound} to {fp32_model}",
         lowest.1,
         lowest.0
     );
@@ -381,4 +404,53 @@ fn a_corrupt_model_file_is_a_clear_error() {
         Err(other) => panic!("unexpected error: {other}"),
         Ok(_) => panic!("a truncated model loaded"),
     }
+}
+
+/// A load saves its optimised graph; the next load uses it and gives the very same features; a corrupt saved
+/// graph is discarded and the model loaded as if there were none.
+#[test]
+fn the_saved_optimised_graph_gives_the_same_features_and_a_corrupt_one_is_replaced() {
+    let cache = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+    let with_cache = EmbedderOptions {
+        graph_cache: Some(cache.path().to_owned()),
+        ..EmbedderOptions::default()
+    };
+    let without = EmbedderOptions {
+        graph_cache: None,
+        ..EmbedderOptions::default()
+    };
+    let p = photo("coffee.png");
+    let embed = |options: &EmbedderOptions| {
+        load_with(spec("efficientnet-lite0"), options)
+            .embed_rgb(&p.data, p.width, p.height)
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let saved = || -> Vec<PathBuf> {
+        std::fs::read_dir(cache.path())
+            .unwrap_or_else(|e| panic!("{e}"))
+            .map(|e| e.unwrap_or_else(|e| panic!("{e}")).path())
+            .collect()
+    };
+    let reference = embed(&without);
+    assert!(saved().is_empty());
+    assert_eq!(
+        embed(&with_cache),
+        reference,
+        "first load, saving the graph"
+    );
+    let files = saved();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let modified = std::fs::metadata(&files[0]).and_then(|m| m.modified()).ok();
+    assert_eq!(embed(&with_cache), reference, "from the saved graph");
+    assert_eq!(
+        std::fs::metadata(&files[0]).and_then(|m| m.modified()).ok(),
+        modified,
+        "the saved graph was used, not written again"
+    );
+    std::fs::write(&files[0], b"not an onnx graph").unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(embed(&with_cache), reference, "after a corrupt saved graph");
+    assert!(
+        std::fs::metadata(&files[0]).map(|m| m.len()).unwrap_or(0) > 1000,
+        "saved again"
+    );
 }
