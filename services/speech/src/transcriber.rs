@@ -23,13 +23,16 @@ pub use model_file::ModelInfo;
 
 use crate::wav::SAMPLE_RATE;
 
-/// The default model file name inside the project's model directory.
-pub const DEFAULT_MODEL_FILE: &str = "ggml-tiny.en.bin";
+/// The default model file name inside the project's model directory: Whisper tiny.en with its weight matrices in
+/// q8_0 (`scripts/fetch-models` makes it from the f16 `ggml-tiny.en.bin`). The decoder reads every weight once per
+/// token, so half the bytes is about a third less time per command on this machine, with the same transcripts of
+/// the benchmark's 108 variants (docs/benchmarks.md).
+pub const DEFAULT_MODEL_FILE: &str = "ggml-tiny.en-q8_0.bin";
 
 /// Encoder positions per second of audio (1500 for 30 s).
 const POSITIONS_PER_SECOND: f64 = 50.0;
 
-/// `$CACHE/models/ggml-tiny.en.bin`, where `scripts/fetch-models` puts Whisper tiny.en.
+/// `$CACHE/models/ggml-tiny.en-q8_0.bin`, where `scripts/fetch-models` puts Whisper tiny.en (q8_0).
 pub fn default_model_path() -> PathBuf {
     shared::paths::models_dir().join(DEFAULT_MODEL_FILE)
 }
@@ -76,7 +79,9 @@ pub struct TranscriberConfig {
     pub language: String,
     /// Utterances shorter than this many seconds are not transcribed (`Ok(None)`).
     pub min_audio_s: f64,
-    /// Use whisper.cpp's flash attention kernels.
+    /// Use whisper.cpp's flash attention kernels. On by default: measured on the benchmark's 108 variants, 65
+    /// commands right instead of 49 and a little faster (the attention is computed in one pass, with other
+    /// rounding).
     pub flash_attn: bool,
     /// Audio in which no 64 ms window has an int16 RMS above this is silence and not transcribed
     /// (`Ok(None)`): Whisper turns silence into hallucinated words ("you"), and its no-speech probability
@@ -94,7 +99,7 @@ impl Default for TranscriberConfig {
             audio_ctx: AudioContext::Fitted { margin: 64 },
             language: "en".to_owned(),
             min_audio_s: 0.15,
-            flash_attn: false,
+            flash_attn: true,
             min_peak_rms: 100.0,
             beam_size: 1,
         }
@@ -121,7 +126,7 @@ pub enum TranscribeError {
     /// whisper.cpp refused a file that looked structurally sound (its reason is in the log, target `whisper_rs`).
     #[error(
         "whisper.cpp could not load {path}: {reason} (see whisper.cpp's log lines above); \
-         run `scripts/fetch-models` to create a fresh ggml-tiny.en.bin"
+         run `scripts/fetch-models` to create fresh Whisper models"
     )]
     ModelRejected {
         /// The file.

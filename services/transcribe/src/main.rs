@@ -18,7 +18,7 @@ use speech::transcriber::{AudioContext, Transcriber, TranscriberConfig};
 #[derive(Debug, Parser)]
 #[command(name = "transcribe", version)]
 struct Args {
-    /// ggml Whisper model [default: $CACHE/models/ggml-tiny.en.bin]
+    /// ggml Whisper model [default: $CACHE/models/ggml-tiny.en-q8_0.bin]
     #[arg(long)]
     model: Option<PathBuf>,
     /// CPU threads for whisper.cpp.
@@ -30,9 +30,9 @@ struct Args {
     /// Decoder beam width (1: greedy).
     #[arg(long, default_value_t = 1)]
     beam: u32,
-    /// Use flash attention in whisper.cpp.
+    /// Do not use whisper.cpp's flash attention (on by default).
     #[arg(long)]
-    flash_attn: bool,
+    no_flash_attn: bool,
     /// One JSON object per line: path, text, audio seconds, wall and CPU seconds of the transcription.
     #[arg(long)]
     json: bool,
@@ -72,7 +72,7 @@ fn run(args: Args) -> anyhow::Result<bool> {
     let mut config = TranscriberConfig {
         threads: args.threads,
         audio_ctx,
-        flash_attn: args.flash_attn,
+        flash_attn: !args.no_flash_attn,
         beam_size: args.beam,
         ..TranscriberConfig::default()
     };
