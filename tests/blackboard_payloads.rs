@@ -109,3 +109,24 @@ fn a_reader_gets_the_writers_frame_sample_itself() {
     }
     assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
 }
+
+/// `bbprobe wake-floor` (the benchmark's reference) really crosses two processes and reports every wake-up.
+#[test]
+fn wake_floor_reports_every_wake_up_of_its_child() {
+    let out = std::process::Command::new(whatisthis::bin("bbprobe"))
+        .args(["wake-floor", "--count", "200", "--pause-us", "200"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["n"], 200, "{report}");
+    let p50 = report["p50_us"].as_f64().unwrap();
+    assert!(
+        p50 > 0.0 && p50 <= report["max_us"].as_f64().unwrap(),
+        "{report}"
+    );
+}

@@ -47,6 +47,65 @@ pub struct ReadArgs {
     max_seconds: f64,
 }
 
+/// `wake-floor` options.
+#[derive(Args, Debug)]
+pub struct WakeFloorArgs {
+    #[arg(long, default_value_t = 5000)]
+    count: u64,
+    #[arg(long, default_value_t = 1000)]
+    pause_us: u64,
+    /// Run as the woken child (reads the stamps on stdin).
+    #[arg(long, hide = true)]
+    child: bool,
+}
+
+/// One process waking another through a pipe: what any wake-up between processes costs on this machine, with
+/// nothing of iceoryx2 or the daemon in between. A write→trigger crosses two of these (writer → daemon →
+/// reader), so its floor is about twice this.
+pub fn wake_floor(a: &WakeFloorArgs) -> anyhow::Result<()> {
+    use std::io::{Read, Write};
+    use std::process::{Command, Stdio};
+    if a.child {
+        let mut stdin = std::io::stdin().lock();
+        let mut hist = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+        let mut stamp = [0u8; 8];
+        for _ in 0..a.count {
+            stdin.read_exact(&mut stamp)?;
+            let lat = clock::now_ns().saturating_sub(u64::from_le_bytes(stamp));
+            hist.record(lat.max(1))?;
+        }
+        let us = |q: f64| hist.value_at_quantile(q) as f64 / 1e3;
+        println!(
+            "{}",
+            json!({"n": hist.len(), "p50_us": us(0.5), "p90_us": us(0.9), "p99_us": us(0.99),
+                   "max_us": hist.max() as f64 / 1e3})
+        );
+        return Ok(());
+    }
+    let mut child = Command::new(std::env::current_exe()?)
+        .args(["wake-floor", "--child", "--count", &a.count.to_string()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let mut pipe = child
+        .stdin
+        .take()
+        .ok_or_else(|| anyhow::anyhow!("no pipe to the child"))?;
+    for _ in 0..a.count {
+        std::thread::sleep(Duration::from_micros(a.pause_us));
+        pipe.write_all(&clock::now_ns().to_le_bytes())?;
+    }
+    drop(pipe);
+    let out = child.wait_with_output()?;
+    anyhow::ensure!(
+        out.status.success(),
+        "the woken child failed: {}",
+        out.status
+    );
+    std::io::stdout().write_all(&out.stdout)?;
+    Ok(())
+}
+
 /// Writes the benchmark's payloads.
 pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
     let options = WriteOptions {

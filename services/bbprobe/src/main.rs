@@ -72,6 +72,9 @@ enum Command {
     BenchWrite(bench::WriteArgs),
     /// Benchmark reader: latency from write to trigger wake-up with the sample in hand.
     BenchRead(bench::ReadArgs),
+    /// The floor under every trigger, without the blackboard: this process wakes a child of its own COUNT times
+    /// through a pipe, one write every PAUSE_US; the child reports the one-way latency.
+    WakeFloor(bench::WakeFloorArgs),
     /// Waits on a trigger that never fires for SECONDS and reports the CPU time used.
     Idle {
         #[arg(long, default_value = "idle")]
@@ -100,6 +103,9 @@ fn open(args_domain: Option<&str>, name: &str) -> anyhow::Result<Space> {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    if let Command::WakeFloor(a) = &args.command {
+        return bench::wake_floor(a);
+    }
     let space = open(args.domain.as_deref(), &args.name)?;
     match args.command {
         Command::Hammer {
@@ -123,6 +129,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::BenchWrite(a) => bench::write(&space, &a),
         Command::BenchRead(a) => bench::read(&space, &a),
         Command::Idle { key, seconds } => bench::idle(&space, &key, seconds),
+        Command::WakeFloor(_) => unreachable!("handled before the blackboard is opened"),
     }
 }
 
