@@ -104,6 +104,7 @@ fn open(args_domain: Option<&str>, name: &str) -> anyhow::Result<Space> {
 
 fn run(args: Args) -> anyhow::Result<()> {
     if let Command::WakeFloor(a) = &args.command {
+        // It measures what lies beneath the blackboard, so it needs no daemon.
         return bench::wake_floor(a);
     }
     let space = open(args.domain.as_deref(), &args.name)?;
@@ -129,7 +130,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::BenchWrite(a) => bench::write(&space, &a),
         Command::BenchRead(a) => bench::read(&space, &a),
         Command::Idle { key, seconds } => bench::idle(&space, &key, seconds),
-        Command::WakeFloor(_) => unreachable!("handled before the blackboard is opened"),
+        Command::WakeFloor(a) => bench::wake_floor(&a),
     }
 }
 

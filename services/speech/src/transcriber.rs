@@ -25,8 +25,8 @@ use crate::wav::SAMPLE_RATE;
 
 /// The default model file name inside the project's model directory: Whisper tiny.en with its weight matrices in
 /// q8_0 (`scripts/fetch-models` makes it from the f16 `ggml-tiny.en.bin`). The decoder reads every weight once per
-/// token, so half the bytes is about a third less time per command on this machine, with the same transcripts of
-/// the benchmark's 108 variants (docs/benchmarks.md).
+/// token, so half the bytes is about a third less time per command on this machine; of the speech benchmark's 108
+/// variants the same number is transcribed right as with f16 (96 of the 108 transcripts are identical).
 pub const DEFAULT_MODEL_FILE: &str = "ggml-tiny.en-q8_0.bin";
 
 /// Encoder positions per second of audio (1500 for 30 s).
