@@ -9,6 +9,7 @@ use std::time::Duration;
 use blackboard::WriteOptions;
 use shared::payload::AudioHeader;
 use shared::{clock, Audio};
+use speech::transcriber::normalize;
 use speech_support::*;
 use whatisthis::TestDomain;
 

@@ -6,6 +6,7 @@ mod speech_support;
 
 use std::time::Duration;
 
+use speech::transcriber::normalize;
 use speech_support::*;
 use whatisthis::TestDomain;
 

@@ -1,5 +1,5 @@
 //! Shared by the `speech_*` tests: commands recorded with espeak-ng (and sox, to 16 kHz) into a scratch
-//! directory, an observer of `text`, and the comparison of transcripts "ignoring case and punctuation".
+//! directory and an observer of `text` (transcripts are compared with `speech::transcriber::normalize`).
 //!
 //! The voice is chosen so that Whisper tiny.en hears every test sentence right: espeak-ng's British "received
 //! pronunciation" voice at 145 words per minute with 50 ms between words. Without the gaps tiny.en hears "This
@@ -77,21 +77,6 @@ pub fn record(dir: &Path, name: &str, text: &str) -> PathBuf {
     );
     let _ = std::fs::remove_file(&raw);
     out
-}
-
-/// Lower case, letters and digits only, single spaces: "No, this is a bottle." → "no this is a bottle".
-pub fn normalize(text: &str) -> String {
-    let cleaned: String = text
-        .chars()
-        .map(|c| {
-            if c.is_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                ' '
-            }
-        })
-        .collect();
-    cleaned.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// A client of the test's blackboard.

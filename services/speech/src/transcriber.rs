@@ -330,6 +330,24 @@ impl Transcriber {
     }
 }
 
+/// A transcript as it is compared with the sentence that was said, ignoring case and punctuation: lower case,
+/// letters and digits only, single spaces ("No, this is a bottle." → "no this is a bottle"). The tests and the
+/// speech benchmark judge Whisper with it.
+pub fn normalize(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                ' '
+            }
+        })
+        .collect::<String>()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// Checks that the model exists and is structurally a ggml Whisper model.
 pub fn check_model(path: &Path) -> Result<ModelInfo, TranscribeError> {
     if !path.exists() {
@@ -401,6 +419,13 @@ fn strip_annotations(text: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transcripts_compare_without_case_and_punctuation() {
+        assert_eq!(normalize("No, this is a bottle."), "no this is a bottle");
+        assert_eq!(normalize("  What  is this?! "), "what is this");
+        assert_ne!(normalize("This is my cup."), normalize("This is a cup."));
+    }
 
     #[test]
     fn audio_context_fits_the_utterance() {

@@ -3,6 +3,7 @@
 mod common;
 
 use speech::source::{self, SourceOptions, SourceSpec};
+use speech::transcriber::normalize;
 use speech::transcriber::{Transcriber, TranscriberConfig};
 use speech::vad::{Segmenter, SegmenterConfig};
 
@@ -28,11 +29,7 @@ fn commands_are_transcribed() {
             .transcribe(&samples)
             .unwrap()
             .expect("speech must give text");
-        assert_eq!(
-            common::normalize(&got.text),
-            common::normalize(text),
-            "{name}: {got:?}"
-        );
+        assert_eq!(normalize(&got.text), normalize(text), "{name}: {got:?}");
         assert!(got.audio_ctx < 1500);
         eprintln!("{name}: {got:?}");
     }
@@ -62,11 +59,7 @@ fn replayed_commands_are_segmented_and_transcribed() {
             .transcribe(&u.samples)
             .unwrap()
             .expect("speech must give text");
-        assert_eq!(
-            common::normalize(&got.text),
-            common::normalize(text),
-            "{name}: {got:?}"
-        );
+        assert_eq!(normalize(&got.text), normalize(text), "{name}: {got:?}");
     }
 }
 

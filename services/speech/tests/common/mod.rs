@@ -61,19 +61,3 @@ pub fn model() -> PathBuf {
     );
     path
 }
-
-/// Lower case, letters and digits only, single spaces: "No, this is a bottle." → "no this is a bottle".
-pub fn normalize(text: &str) -> String {
-    text.chars()
-        .map(|c| {
-            if c.is_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                ' '
-            }
-        })
-        .collect::<String>()
-        .split_whitespace()
-        .collect::<Vec<_>>()
-        .join(" ")
-}

@@ -14,6 +14,7 @@ use anyhow::Context;
 use blackboard::Space;
 use clap::Parser;
 use shared::{keys, Audio, Domain, Value};
+use speech::transcriber::normalize;
 
 /// Replays each recording of a manifest through `listener` and times `text`.
 #[derive(Parser, Debug)]
@@ -151,19 +152,4 @@ fn run(args: Args) -> anyhow::Result<()> {
         println!("{line}");
     }
     Ok(())
-}
-
-/// Lower case, letters and digits only, single spaces.
-fn normalize(text: &str) -> String {
-    let cleaned: String = text
-        .chars()
-        .map(|c| {
-            if c.is_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                ' '
-            }
-        })
-        .collect();
-    cleaned.split_whitespace().collect::<Vec<_>>().join(" ")
 }
