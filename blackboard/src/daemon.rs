@@ -18,6 +18,7 @@ use shared::{clock, keys, Domain, EntrySlot, KeyName, MAX_ENTRIES};
 
 use crate::error::{ipc, Error, Result};
 use crate::ipc::{self as services, SlotIndex, TRIGGER_EVENT};
+use crate::signals;
 use crate::snapshot::Snapshot;
 
 /// Node name of the daemon; clients and the inspector find it by this name.
@@ -225,7 +226,7 @@ impl Daemon {
             }
             CallbackProgression::Continue
         };
-        let result = waitset.wait_and_process(on_event);
+        let result = signals::run_waitset(&waitset, on_event);
         drop(tick_guard);
         drop(wake_guard);
         if let Some(e) = failure {

@@ -14,6 +14,7 @@ pub mod error;
 pub mod ipc;
 pub mod logging;
 pub mod payload;
+pub mod signals;
 mod snapshot;
 pub mod space;
 pub mod trigger;

@@ -21,6 +21,7 @@ use shared::{clock, keys, Domain, EntrySlot, KeyName, Label, MAX_ENTRIES};
 use crate::error::{ipc, Error, Result};
 use crate::ipc::{self as services, SlotIndex};
 use crate::payload::{PayloadReader, PayloadWriter};
+use crate::signals;
 use crate::trigger::Trigger;
 
 /// How long one request waits for a verdict before it is sent again (a restarted daemon never saw it).
@@ -215,9 +216,7 @@ fn wait_for_table(
             tracing::info!("waiting for the blackboard daemon of domain {domain}…");
             told = true;
         }
-        if node.wait(Duration::from_millis(20)).is_err() {
-            return Err(Error::Interrupted);
-        }
+        signals::sleep(node, Duration::from_millis(20))?;
     }
 }
 
@@ -292,9 +291,15 @@ impl Space {
         self.client_id
     }
 
-    /// The iceoryx2 node (for waiting with signal handling).
+    /// The iceoryx2 node.
     pub fn node(&self) -> &Node<ipc::Service> {
         &self.node
+    }
+
+    /// Sleeps for `duration`; `Err(Error::Interrupted)` as soon as SIGINT or SIGTERM arrives. Any other
+    /// interruption (the process stopped and continued) sleeps on.
+    pub fn sleep(&self, duration: Duration) -> Result<()> {
+        signals::sleep(&self.node, duration)
     }
 
     /// Writes with the given validity (seconds, `None` for no expiry) and priority.
@@ -487,10 +492,7 @@ impl Space {
                     });
                 }
                 let wait = (resend_at - now).min(Duration::from_millis(20));
-                if let Err(e) = self.replies.timed_wait(|_| {}, wait) {
-                    tracing::debug!("reply wait failed: {e:?}");
-                    return Err(Error::Interrupted);
-                }
+                signals::timed_wait(&self.replies, |_| {}, wait)?;
             }
             if start.elapsed() >= self.request_timeout {
                 return Err(Error::DaemonUnavailable {

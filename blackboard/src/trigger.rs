@@ -6,8 +6,9 @@ use std::time::Duration;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
-use crate::error::{ipc, Error, Result};
+use crate::error::{ipc, Result};
 use crate::ipc::{self as services, TRIGGER_EVENT};
+use crate::signals;
 
 /// Wakes on accepted writes of one key.
 pub struct Trigger {
@@ -38,9 +39,7 @@ impl Trigger {
     /// Waits up to `timeout` for accepted writes; returns how many happened since the last wait (0 on timeout).
     pub fn wait(&self, timeout: Duration) -> Result<u64> {
         let mut count = 0;
-        self.listener
-            .timed_wait(|a| count += writes(a), timeout)
-            .map_err(|_| Error::Interrupted)?;
+        signals::timed_wait(&self.listener, |a| count += writes(a), timeout)?;
         Ok(count)
     }
 
@@ -129,7 +128,7 @@ impl Waiter {
             );
         }
         let mut failure = None;
-        let result = waitset.wait_and_process(|id| {
+        let result = signals::run_waitset(&waitset, |id| {
             for (i, g) in trigger_guards.iter().enumerate() {
                 if id.has_event_from(g) {
                     match self.triggers[i].poll() {

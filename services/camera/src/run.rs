@@ -112,7 +112,7 @@ pub fn run(
         }
         let due = start + Duration::from_secs_f64(slot as f64 * period);
         let wait = due.saturating_duration_since(Instant::now());
-        if space.node().wait(wait).is_err() {
+        if space.sleep(wait).is_err() {
             break;
         }
         slot += 1;

@@ -84,7 +84,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let rate = f64::from(speech::wav::SAMPLE_RATE);
     let mut position: u64 = 0;
     loop {
-        if space.node().wait(Duration::ZERO).is_err() {
+        if space.sleep(Duration::ZERO).is_err() {
             break;
         }
         let Some(mut chunk) = input.next_chunk()? else {

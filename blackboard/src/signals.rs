@@ -1,0 +1,101 @@
+//! Telling a request to stop (SIGINT, SIGTERM) from any other interrupted wait.
+//!
+//! iceoryx2 reports every wait the kernel cuts short (EINTR) as an interrupt. Besides SIGINT and SIGTERM the kernel
+//! does that when a stopped process is continued (Ctrl-Z then `fg`, `kill -STOP`/`-CONT`, a debugger or `strace`
+//! attaching), so taking each one as a request to stop would end an agent, or the daemon, for no reason. Every
+//! wait of this crate asks [`termination_requested`] and waits again when the answer is no.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeWaitFailure;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::{WaitSet, WaitSetRunError, WaitSetRunResult};
+use iceoryx2_bb_posix::signal::SignalHandler;
+
+use crate::error::{ipc, Error, Result};
+
+/// Set once a termination signal was seen: iceoryx2 forgets a signal once it has been asked about it.
+static TERMINATING: AtomicBool = AtomicBool::new(false);
+
+/// Whether SIGINT or SIGTERM has been received by this process (once true, stays true).
+pub fn termination_requested() -> bool {
+    if TERMINATING.load(Ordering::Relaxed) {
+        return true;
+    }
+    if SignalHandler::termination_requested() {
+        TERMINATING.store(true, Ordering::Relaxed);
+        return true;
+    }
+    false
+}
+
+/// Records a termination request that iceoryx2 reported itself (its wait set consumes the signal it saw).
+pub(crate) fn note_termination() {
+    TERMINATING.store(true, Ordering::Relaxed);
+}
+
+/// Runs `waitset` like [`WaitSet::wait_and_process`], but waits on after an interrupt that was not a request to
+/// stop. Returns why it ended: the callback's stop, or a termination request.
+pub(crate) fn run_waitset<F>(
+    waitset: &WaitSet<ipc::Service>,
+    mut on_event: F,
+) -> std::result::Result<WaitSetRunResult, WaitSetRunError>
+where
+    F: FnMut(WaitSetAttachmentId<ipc::Service>) -> CallbackProgression,
+{
+    loop {
+        match waitset.wait_and_process(&mut on_event)? {
+            WaitSetRunResult::Interrupt if !termination_requested() => continue,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                note_termination();
+                return Ok(WaitSetRunResult::TerminationRequest);
+            }
+            other => return Ok(other),
+        }
+    }
+}
+
+/// Waits on `listener` up to `timeout` like [`Listener::timed_wait`], waiting on for the rest of the time after an
+/// interrupt that was not a request to stop; `Err(Error::Interrupted)` on a termination request.
+pub(crate) fn timed_wait(
+    listener: &Listener<ipc::Service>,
+    mut on_event: impl FnMut(EventActivation),
+    timeout: Duration,
+) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match listener.timed_wait(
+            &mut on_event,
+            deadline.saturating_duration_since(Instant::now()),
+        ) {
+            Ok(_) => return Ok(()),
+            Err(_) if termination_requested() => return Err(Error::Interrupted),
+            Err(ListenerWaitError::InterruptSignal) if Instant::now() < deadline => continue,
+            Err(ListenerWaitError::InterruptSignal) => return Ok(()),
+            Err(e) => return Err(ipc("wait for an event")(e)),
+        }
+    }
+}
+
+/// Sleeps for `duration` like [`Node::wait`], sleeping on after an interrupt that was not a request to stop;
+/// `Err(Error::Interrupted)` on a termination request.
+pub(crate) fn sleep(node: &Node<ipc::Service>, duration: Duration) -> Result<()> {
+    let deadline = Instant::now() + duration;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match node.wait(left) {
+            Ok(()) => return Ok(()),
+            Err(NodeWaitFailure::TerminationRequest) => {
+                note_termination();
+                return Err(Error::Interrupted);
+            }
+            Err(NodeWaitFailure::Interrupt) if termination_requested() => {
+                return Err(Error::Interrupted)
+            }
+            Err(NodeWaitFailure::Interrupt) if Instant::now() < deadline => continue,
+            Err(NodeWaitFailure::Interrupt) => return Ok(()),
+        }
+    }
+}
