@@ -6,7 +6,7 @@
 //! publisher memory and readers take the samples themselves.
 
 use std::collections::HashMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
@@ -201,38 +201,22 @@ impl Daemon {
             replies,
             ..
         } = self;
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
-            .map_err(ipc("create the daemon's wait set"))?;
-        let wake_guard = waitset
-            .attach_notification(&wake)
-            .map_err(ipc("attach the wake-up listener"))?;
-        let tick_guard = waitset
-            .attach_interval(HOUSEKEEPING)
-            .map_err(ipc("attach the housekeeping interval"))?;
-        let mut failure: Option<Error> = None;
-        let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
-            if id.has_event_from(&wake_guard) {
-                // Drain so the wait set does not wake again for notifications already served.
-                let _ = wake.try_wait(|_| {});
+        // One listener and a deadline: waiting on the listener itself is a single blocking receive, where a wait
+        // set adds an epoll round and its own bookkeeping to every request's path.
+        let mut next_housekeeping = Instant::now() + HOUSEKEEPING;
+        while !signals::termination_requested() {
+            let left = next_housekeeping.saturating_duration_since(Instant::now());
+            match signals::timed_wait(&wake, |_| {}, left) {
+                Ok(()) => {}
+                Err(Error::Interrupted) => break,
+                Err(e) => return Err(e),
             }
-            if let Err(e) = serve(&mut state, &server, &replies) {
-                failure = Some(e);
-                return CallbackProgression::Stop;
-            }
-            if id.has_event_from(&tick_guard) {
+            serve(&mut state, &server, &replies)?;
+            if Instant::now() >= next_housekeeping {
                 state.housekeeping();
+                next_housekeeping = Instant::now() + HOUSEKEEPING;
             }
-            CallbackProgression::Continue
-        };
-        let result = signals::run_waitset(&waitset, on_event);
-        drop(tick_guard);
-        drop(wake_guard);
-        if let Some(e) = failure {
-            return Err(e);
         }
-        result.map_err(ipc("wait for requests"))?;
         state.save_snapshot();
         // The node goes with `state`; the rest of `self`, the leftover sweep last, drops after this body.
         drop(state);

@@ -6,6 +6,7 @@ use blackboard::{Space, WriteOptions};
 use clap::{Args, ValueEnum};
 use hdrhistogram::Histogram;
 use serde_json::json;
+use shared::payload::PayloadType;
 use shared::{clock, FeatureHeader, Features, Frame, FrameHeader};
 
 /// What a benchmark writes.
@@ -152,62 +153,57 @@ pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
 
 /// Waits for each write and records how long after the writer stamped it the sample was in hand, until the
 /// writer's last sample (seq `count`: a writer numbers its samples from 1) has arrived; writes that came too close
-/// together to wake the reader once each are not in the histogram.
+/// together to wake the reader once each are not in the histogram. The total is also split in three stages by the
+/// daemon's own stamp on the entry (same clock, CLOCK_MONOTONIC): writer's stamp → accepted by the daemon,
+/// accepted → the reader's wait returned, and woken → sample in hand.
 pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
-    let mut hist = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    let result = match a.kind {
+        Kind::Features => read_kind::<Features>(space, a)?,
+        Kind::Frame => read_kind::<Frame>(space, a)?,
+    };
+    println!("{result}");
+    Ok(())
+}
+
+fn read_kind<P: PayloadType>(space: &Space, a: &ReadArgs) -> anyhow::Result<serde_json::Value> {
+    let new_hist = || Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3);
+    let (mut total, mut to_daemon, mut to_wake, mut to_hand) =
+        (new_hist()?, new_hist()?, new_hist()?, new_hist()?);
     let start = Instant::now();
     let mut seen = 0u64;
     let mut missing = 0u64;
     let mut last_seq = 0u64;
-    match a.kind {
-        Kind::Features => {
-            let mut r = space.payload_reader::<Features>(&a.key)?;
-            let t = r.trigger()?;
-            println!("{}", json!({"ready": true}));
-            while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
-                if t.wait(Duration::from_millis(100))? == 0 {
-                    continue;
-                }
-                match r.latest()? {
-                    Some(v) if v.header().tag.seq != last_seq => {
-                        let lat = clock::now_ns().saturating_sub(v.header().tag.written_ns);
-                        last_seq = v.header().tag.seq;
-                        hist.record(lat.max(1))?;
-                        seen += 1;
-                    }
-                    Some(_) => {}
-                    None => missing += 1,
-                }
-            }
+    let mut r = space.payload_reader::<P>(&a.key)?;
+    let t = r.trigger()?;
+    println!("{}", json!({"ready": true}));
+    while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+        if t.wait(Duration::from_millis(100))? == 0 {
+            continue;
         }
-        Kind::Frame => {
-            let mut r = space.payload_reader::<Frame>(&a.key)?;
-            let t = r.trigger()?;
-            println!("{}", json!({"ready": true}));
-            while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
-                if t.wait(Duration::from_millis(100))? == 0 {
-                    continue;
-                }
-                match r.latest()? {
-                    Some(v) if v.header().tag.seq != last_seq => {
-                        let lat = clock::now_ns().saturating_sub(v.header().tag.written_ns);
-                        last_seq = v.header().tag.seq;
-                        hist.record(lat.max(1))?;
-                        seen += 1;
-                    }
-                    Some(_) => {}
-                    None => missing += 1,
-                }
+        let woke = clock::now_ns();
+        match r.latest()? {
+            Some(v) if P::tag(v.header()).seq != last_seq => {
+                let in_hand = clock::now_ns();
+                let stamped = P::tag(v.header()).written_ns;
+                let accepted = v.entry().written_ns;
+                last_seq = P::tag(v.header()).seq;
+                total.record(in_hand.saturating_sub(stamped).max(1))?;
+                to_daemon.record(accepted.saturating_sub(stamped).max(1))?;
+                to_wake.record(woke.saturating_sub(accepted).max(1))?;
+                to_hand.record(in_hand.saturating_sub(woke).max(1))?;
+                seen += 1;
             }
+            Some(_) => {}
+            None => missing += 1,
         }
     }
-    let us = |q: f64| hist.value_at_quantile(q) as f64 / 1e3;
-    println!(
-        "{}",
-        json!({"n": seen, "missing": missing, "p50_us": us(0.5), "p90_us": us(0.9), "p99_us": us(0.99),
-               "max_us": hist.max() as f64 / 1e3, "mean_us": hist.mean() / 1e3})
-    );
-    Ok(())
+    let us = |h: &Histogram<u64>, q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    let stage = |h: &Histogram<u64>| json!({"p50_us": us(h, 0.5), "p90_us": us(h, 0.9), "p99_us": us(h, 0.99), "max_us": h.max() as f64 / 1e3});
+    Ok(
+        json!({"n": seen, "missing": missing, "p50_us": us(&total, 0.5), "p90_us": us(&total, 0.9),
+              "p99_us": us(&total, 0.99), "max_us": total.max() as f64 / 1e3, "mean_us": total.mean() / 1e3,
+              "stages": {"to_daemon": stage(&to_daemon), "to_wake": stage(&to_wake), "to_hand": stage(&to_hand)}}),
+    )
 }
 
 fn cpu_seconds() -> f64 {
