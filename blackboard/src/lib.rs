@@ -9,6 +9,7 @@
 //! This crate must never copy a payload on the way from writer to reader, spin while waiting, or let a client
 //! decide a write by itself: the daemon is the only authority.
 
+pub mod cpu_latency;
 pub mod daemon;
 pub mod error;
 pub mod ipc;

@@ -12,12 +12,27 @@ struct Args {
     /// Isolation domain (iceoryx2 prefix and root); default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long)]
     domain: Option<String>,
+    /// Hold a CPU wake-up latency request of this many µs while serving (Linux PM QoS, /dev/cpu_dma_latency; needs
+    /// write access to it). Idle CPUs then poll instead of halting: write→trigger latency drops several-fold on a
+    /// VM, at the cost of idle CPUs staying busy. 0 asks for the fastest wake-up. Off by default.
+    #[arg(long, value_name = "US")]
+    cpu_wake_latency_us: Option<u32>,
 }
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     blackboard::logging::init("blackboardd");
     let domain = Domain::resolve(args.domain.as_deref())?;
+    // Made before serving and kept to the end: the kernel withdraws it when this process ends, however it ends.
+    let _wake_latency = args
+        .cpu_wake_latency_us
+        .map(|us| {
+            let held = blackboard::cpu_latency::CpuLatencyRequest::hold(us)?;
+            tracing::info!("holding a CPU wake-up latency request of {us} µs (idle CPUs poll instead of halting)");
+            anyhow::Ok(held)
+        })
+        .transpose()
+        .context("blackboardd: --cpu-wake-latency-us")?;
     let daemon = blackboard::Daemon::start(&domain)
         .with_context(|| format!("blackboardd: domain {domain}"))?;
     let r = daemon.report();

@@ -104,6 +104,10 @@ struct RunArgs {
     /// Domain to run in; default: stress-<pid>, a domain of its own.
     #[arg(long)]
     domain: Option<String>,
+    /// Hold a CPU wake-up latency request of this many µs for the whole run, both transports (Linux PM QoS,
+    /// /dev/cpu_dma_latency, needs write access): idle CPUs poll instead of halting. Off by default.
+    #[arg(long, value_name = "US")]
+    cpu_wake_latency_us: Option<u32>,
 }
 
 fn main() -> ExitCode {
@@ -187,6 +191,11 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
     for (_, p) in &points {
         spec::check(p, &room)?;
     }
+    // Held to the end of the run; the kernel withdraws it when this process ends, however it ends.
+    let _wake_latency = a
+        .cpu_wake_latency_us
+        .map(blackboard::cpu_latency::CpuLatencyRequest::hold)
+        .transpose()?;
     procs::install_interrupt_handler()?;
     remove_stale_domains();
     let domain = match &a.domain {
@@ -285,8 +294,9 @@ fn measure_all(setup: &Setup, points: &[(Sweep, Point)]) -> anyhow::Result<Vec<P
 fn write_results(a: &RunArgs, results: &[PointResult]) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("create {}", a.out.display()))?;
     let doc = json!({
-        "latency_from": "FrameHeader.tag.written_ns (stamped by the publisher before it draws the frame) to the \
-                         subscriber holding the frame",
+        "latency_from": "FrameHeader.tag.written_ns (stamped by the publisher once the frame is complete, just \
+                         before it is published) to the subscriber holding the frame",
+        "cpu_wake_latency_us": a.cpu_wake_latency_us,
         "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         "points": results,
     });
