@@ -337,7 +337,10 @@ impl State {
         let v = Verdict::on_entry(Outcome::Accepted, slot as u32, h);
         let copy = *entry;
         self.store(slot, copy);
-        self.dirty = true;
+        // The snapshot holds small values only, so a frame or feature write leaves it as it was.
+        if !kind.is_payload() {
+            self.dirty = true;
+        }
         (v, Some(slot))
     }
 
