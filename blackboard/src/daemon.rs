@@ -6,6 +6,7 @@
 //! publisher memory and readers take the samples themselves.
 
 use std::collections::HashMap;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
@@ -19,12 +20,12 @@ use shared::{clock, keys, Domain, EntrySlot, KeyName, MAX_ENTRIES};
 use crate::error::{ipc, Error, Result};
 use crate::ipc::{self as services, SlotIndex, TRIGGER_EVENT};
 use crate::signals;
-use crate::snapshot::Snapshot;
+use crate::snapshot::{Saved, Snapshot};
 
 /// Node name of the daemon; clients and the inspector find it by this name.
 pub const DAEMON_NODE_NAME: &str = "blackboardd";
 
-/// How often the daemon does its housekeeping (dead-process cleanup, snapshot), when idle.
+/// How often the daemon does its housekeeping: dead-process cleanup, and the snapshot when a small value changed.
 const HOUSEKEEPING: Duration = Duration::from_millis(200);
 
 /// What the daemon found when it started, for its log.
@@ -203,21 +204,35 @@ impl Daemon {
         } = self;
         // One listener and a deadline: waiting on the listener itself is a single blocking receive, where a wait
         // set adds an epoll round and its own bookkeeping to every request's path.
-        let mut next_housekeeping = Instant::now() + HOUSEKEEPING;
-        while !signals::termination_requested() {
-            let left = next_housekeeping.saturating_duration_since(Instant::now());
+        let housekeeper = Housekeeper::start(state.cfg.clone(), state.snapshot.clone());
+        let mut next_snapshot = Instant::now() + HOUSEKEEPING;
+        let served = loop {
+            if signals::termination_requested() {
+                break Ok(());
+            }
+            let left = next_snapshot.saturating_duration_since(Instant::now());
             match signals::timed_wait(&wake, |_| {}, left) {
                 Ok(()) => {}
-                Err(Error::Interrupted) => break,
-                Err(e) => return Err(e),
+                Err(Error::Interrupted) => break Ok(()),
+                Err(e) => break Err(e),
             }
-            serve(&mut state, &server, &replies)?;
-            if Instant::now() >= next_housekeeping {
-                state.housekeeping();
-                next_housekeeping = Instant::now() + HOUSEKEEPING;
+            if let Err(e) = serve(&mut state, &server, &replies) {
+                break Err(e);
             }
+            if Instant::now() >= next_snapshot {
+                if housekeeper.is_none() {
+                    clean_dead_nodes(&state.cfg);
+                }
+                state.hand_over_snapshot(housekeeper.as_ref());
+                next_snapshot = Instant::now() + HOUSEKEEPING;
+            }
+        };
+        // Pending snapshot writes finish before the last one, written here.
+        if let Some(h) = housekeeper {
+            h.stop();
         }
         state.save_snapshot();
+        served?;
         // The node goes with `state`; the rest of `self`, the leftover sweep last, drops after this body.
         drop(state);
         Ok(())
@@ -394,12 +409,20 @@ impl State {
         }
     }
 
-    fn housekeeping(&mut self) {
-        let cleaned = services::remove_dead_nodes(&self.cfg);
-        if cleaned > 0 {
-            tracing::info!("removed the resources of {cleaned} dead process(es)");
+    /// Gives the housekeeping thread the small values to write if one changed; writes them here without one.
+    fn hand_over_snapshot(&mut self, housekeeper: Option<&Housekeeper>) {
+        if !self.dirty {
+            return;
         }
-        self.save_snapshot();
+        let saved = Snapshot::prepare(&self.slots);
+        let unsent = match housekeeper {
+            Some(h) => h.save(saved),
+            None => Some(saved),
+        };
+        match unsent.map(|saved| self.snapshot.write(&saved)) {
+            None | Some(Ok(())) => self.dirty = false,
+            Some(Err(e)) => tracing::warn!("snapshot not saved: {e}"),
+        }
     }
 
     fn save_snapshot(&mut self) {
@@ -409,6 +432,68 @@ impl State {
         match self.snapshot.save(&self.slots) {
             Ok(()) => self.dirty = false,
             Err(e) => tracing::warn!("snapshot not saved: {e}"),
+        }
+    }
+}
+
+fn clean_dead_nodes(cfg: &Config) {
+    let cleaned = services::remove_dead_nodes(cfg);
+    if cleaned > 0 {
+        tracing::info!("removed the resources of {cleaned} dead process(es)");
+    }
+}
+
+/// The daemon's second thread: dead processes' cleanup and snapshot writes, which take milliseconds of file
+/// system work, kept off the path of the requests.
+struct Housekeeper {
+    saves: mpsc::Sender<Saved>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Housekeeper {
+    /// Starts the thread; `None` (logged) if it cannot be made, and the daemon does the chores itself.
+    fn start(cfg: Config, snapshot: Snapshot) -> Option<Self> {
+        let (saves, pending) = mpsc::channel::<Saved>();
+        let work = move || {
+            let mut next_cleanup = Instant::now() + HOUSEKEEPING;
+            loop {
+                match pending.recv_timeout(next_cleanup.saturating_duration_since(Instant::now())) {
+                    Ok(saved) => {
+                        if let Err(e) = snapshot.write(&saved) {
+                            tracing::warn!("snapshot not saved: {e}");
+                        }
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {}
+                    Err(mpsc::RecvTimeoutError::Disconnected) => return,
+                }
+                if Instant::now() >= next_cleanup {
+                    clean_dead_nodes(&cfg);
+                    next_cleanup = Instant::now() + HOUSEKEEPING;
+                }
+            }
+        };
+        match std::thread::Builder::new()
+            .name("housekeeping".into())
+            .spawn(work)
+        {
+            Ok(thread) => Some(Self { saves, thread }),
+            Err(e) => {
+                tracing::warn!("no housekeeping thread ({e}); the daemon's loop does the chores");
+                None
+            }
+        }
+    }
+
+    /// Queues a snapshot write; gives it back if the thread is gone.
+    fn save(&self, saved: Saved) -> Option<Saved> {
+        self.saves.send(saved).err().map(|e| e.0)
+    }
+
+    /// Lets queued writes finish and ends the thread.
+    fn stop(self) {
+        drop(self.saves);
+        if self.thread.join().is_err() {
+            tracing::warn!("the housekeeping thread had panicked");
         }
     }
 }

@@ -9,8 +9,9 @@ use serde::{Deserialize, Serialize};
 use shared::value::{SmallValue, Value, ValueKind};
 use shared::{EntrySlot, KeyName, Label, MAX_ENTRIES};
 
+/// A snapshot's contents.
 #[derive(Serialize, Deserialize)]
-struct Saved {
+pub(crate) struct Saved {
     boot_id: String,
     entries: Vec<SavedEntry>,
 }
@@ -30,6 +31,7 @@ struct SavedEntry {
 }
 
 /// Where the snapshot lives and how it is written.
+#[derive(Clone)]
 pub(crate) struct Snapshot {
     path: PathBuf,
 }
@@ -47,6 +49,11 @@ impl Snapshot {
 
     /// Writes the small-value entries, replacing the old snapshot atomically.
     pub(crate) fn save(&self, slots: &[EntrySlot]) -> std::io::Result<()> {
+        self.write(&Self::prepare(slots))
+    }
+
+    /// What [`Snapshot::write`] will store: the small-value entries of `slots`, copied (cheap: a few entries).
+    pub(crate) fn prepare(slots: &[EntrySlot]) -> Saved {
         let entries = slots
             .iter()
             .enumerate()
@@ -64,11 +71,15 @@ impl Snapshot {
                 writer_pid: s.header.writer_pid,
             })
             .collect();
-        let saved = Saved {
+        Saved {
             boot_id: boot_id(),
             entries,
-        };
-        let bytes = serde_json::to_vec(&saved).map_err(std::io::Error::other)?;
+        }
+    }
+
+    /// Replaces the snapshot file with `saved`, atomically (write a temporary file, then rename it).
+    pub(crate) fn write(&self, saved: &Saved) -> std::io::Result<()> {
+        let bytes = serde_json::to_vec(saved).map_err(std::io::Error::other)?;
         let tmp = self.path.with_extension("tmp");
         std::fs::write(&tmp, bytes)?;
         std::fs::rename(&tmp, &self.path)
