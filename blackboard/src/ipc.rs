@@ -2,6 +2,7 @@
 //! so the daemon and the clients always agree on names and quality of service.
 
 use iceoryx2::config::Config;
+use iceoryx2::node::NodeCleanupFailure;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{blackboard, event, publish_subscribe, request_response};
 use shared::payload::PayloadType;
@@ -159,6 +160,11 @@ pub fn remove_dead_nodes(cfg: &Config) -> usize {
     for view in dead {
         match view.try_remove_stale_resources() {
             Ok(_) => cleaned += 1,
+            // Any process of the domain may clean a dead one; another got there first.
+            Err(
+                NodeCleanupFailure::ResourcesAlreadyCleanedUp
+                | NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode,
+            ) => {}
             Err(e) => tracing::warn!("could not remove the resources of a dead process: {e:?}"),
         }
     }
