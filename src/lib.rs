@@ -303,6 +303,64 @@ impl Drop for TestDomain {
     }
 }
 
+/// A `bbprobe reader` and a `bbprobe writer` of an increasing counter on one key, for tests of the blackboard
+/// carrying on through trouble (a killed daemon, stopped processes).
+pub struct CounterRun {
+    /// The reader: reports what it saw of the counter.
+    pub reader: Proc,
+    /// The writer: one value every 10 ms.
+    pub writer: Proc,
+}
+
+impl TestDomain {
+    /// Starts the reader for `reader_s` seconds, waits until it listens, then the writer for `writer_s` seconds.
+    pub fn counter_run(&self, key: &str, reader_s: u32, writer_s: u32) -> CounterRun {
+        let reader_s = reader_s.to_string();
+        let mut reader = self.spawn_piped(
+            "bbprobe",
+            &["reader", "--key", key, "--duration", &reader_s],
+        );
+        assert_eq!(reader.read_line().as_deref(), Some(r#"{"ready":true}"#));
+        let writer_s = writer_s.to_string();
+        let writer = self.spawn_piped(
+            "bbprobe",
+            &[
+                "writer",
+                "--key",
+                key,
+                "--interval-ms",
+                "10",
+                "--duration",
+                &writer_s,
+            ],
+        );
+        CounterRun { reader, writer }
+    }
+}
+
+impl CounterRun {
+    /// Waits for both to end by themselves and checks what must hold whatever happened meanwhile: both exit 0,
+    /// no write failed, every write was accepted, and the reader saw the writer's last value and never a
+    /// decrease. Returns the writer's and the reader's reports.
+    pub fn finish(mut self) -> (serde_json::Value, serde_json::Value) {
+        let (code, out) = self.writer.finish(Duration::from_secs(20));
+        assert_eq!(code, Some(0), "the writer must carry on by itself");
+        let w = json_line(out.trim());
+        let (code, out) = self.reader.finish(Duration::from_secs(20));
+        assert_eq!(code, Some(0), "the reader must carry on by itself");
+        let r = json_line(out.trim());
+        eprintln!("writer {w}\nreader {r}");
+        assert_eq!(w["failed"].as_u64(), Some(0), "no write may fail");
+        assert_eq!(w["accepted"], w["written"], "every write accepted");
+        assert_eq!(
+            r["last"], w["last"],
+            "the reader saw the writer's last value"
+        );
+        assert_eq!(r["decreasing"].as_u64(), Some(0));
+        (w, r)
+    }
+}
+
 /// Parses a JSON line printed by a probe.
 pub fn json_line(line: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("not a JSON line ({e}): {line:?}"))

@@ -29,27 +29,11 @@ fn stopped_and_continued_processes_carry_on() {
     let td = TestDomain::new("stopcont");
     let mut daemon = td.start_daemon();
     let mut lips = td.spawn_piped("lips", &[]);
-    let mut reader = td.spawn_piped(
-        "bbprobe",
-        &["reader", "--key", "counter", "--duration", "5"],
-    );
-    assert_eq!(reader.read_line().as_deref(), Some(r#"{"ready":true}"#));
-    let mut writer = td.spawn_piped(
-        "bbprobe",
-        &[
-            "writer",
-            "--key",
-            "counter",
-            "--interval-ms",
-            "10",
-            "--duration",
-            "4",
-        ],
-    );
+    let run = td.counter_run("counter", 5, 4);
 
     std::thread::sleep(Duration::from_millis(300));
     for _ in 0..3 {
-        for p in [&daemon, &lips, &reader, &writer] {
+        for p in [&daemon, &lips, &run.reader, &run.writer] {
             stop_and_continue(p);
         }
     }
@@ -58,21 +42,7 @@ fn stopped_and_continued_processes_carry_on() {
         "the daemon must survive a stop and continue"
     );
     assert!(lips.alive(), "an agent in a wait set must survive it");
-
-    let (code, out) = writer.finish(Duration::from_secs(20));
-    assert_eq!(code, Some(0), "the writer must carry on");
-    let w = json_line(out.trim());
-    let (code, out) = reader.finish(Duration::from_secs(20));
-    assert_eq!(code, Some(0), "the reader must carry on");
-    let r = json_line(out.trim());
-    eprintln!("writer {w}\nreader {r}");
-    assert_eq!(w["failed"].as_u64(), Some(0), "no write may fail");
-    assert_eq!(w["accepted"], w["written"], "every write accepted");
-    assert_eq!(
-        r["last"], w["last"],
-        "the reader saw the writer's last value"
-    );
-    assert_eq!(r["decreasing"].as_u64(), Some(0));
+    run.finish();
 
     // lips still ticks: its `face` writes go on after all the stops.
     let before = face_seq(&td);
