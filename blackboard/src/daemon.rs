@@ -231,7 +231,7 @@ impl Daemon {
         if let Some(h) = housekeeper {
             h.stop();
         }
-        state.save_snapshot();
+        state.hand_over_snapshot(None);
         served?;
         // The node goes with `state`; the rest of `self`, the leftover sweep last, drops after this body.
         drop(state);
@@ -409,7 +409,8 @@ impl State {
         }
     }
 
-    /// Gives the housekeeping thread the small values to write if one changed; writes them here without one.
+    /// Gives the housekeeping thread the small values to write if one changed; writes them here without one (or
+    /// when it is gone).
     fn hand_over_snapshot(&mut self, housekeeper: Option<&Housekeeper>) {
         if !self.dirty {
             return;
@@ -422,16 +423,6 @@ impl State {
         match unsent.map(|saved| self.snapshot.write(&saved)) {
             None | Some(Ok(())) => self.dirty = false,
             Some(Err(e)) => tracing::warn!("snapshot not saved: {e}"),
-        }
-    }
-
-    fn save_snapshot(&mut self) {
-        if !self.dirty {
-            return;
-        }
-        match self.snapshot.save(&self.slots) {
-            Ok(()) => self.dirty = false,
-            Err(e) => tracing::warn!("snapshot not saved: {e}"),
         }
     }
 }

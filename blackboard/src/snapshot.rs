@@ -47,11 +47,6 @@ impl Snapshot {
         Self { path }
     }
 
-    /// Writes the small-value entries, replacing the old snapshot atomically.
-    pub(crate) fn save(&self, slots: &[EntrySlot]) -> std::io::Result<()> {
-        self.write(&Self::prepare(slots))
-    }
-
     /// What [`Snapshot::write`] will store: the small-value entries of `slots`, copied (cheap: a few entries).
     pub(crate) fn prepare(slots: &[EntrySlot]) -> Saved {
         let entries = slots
