@@ -1,4 +1,4 @@
-//! Replaying a folder of PNG/JPEG images as camera frames, in file-name order, looped (or once).
+//! Replaying a folder of images (PNG, JPEG, BMP, TIFF, WebP, … — `shared::image_files`) as camera frames, in file-name order, looped (or once).
 //!
 //! By default every frame shows the next image. With a hold time ([`FolderSource::with_hold`], `--hold`), each
 //! image is shown for that long, counted on the shared clock from the first frame, while frames keep coming at
@@ -17,9 +17,6 @@ use crate::{FrameSize, FrameSource, SourceError};
 
 /// Most memory spent on decoded frames before switching to decoding each frame as it is needed.
 pub const CACHE_BYTES: usize = 256 << 20;
-
-/// File extensions taken as images (case-insensitive).
-const EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
 /// A decoded image at its own size.
 struct Decoded {
@@ -278,12 +275,7 @@ pub fn list_images(folder: &Path) -> Result<Vec<PathBuf>, SourceError> {
     let mut paths: Vec<PathBuf> = entries
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.is_file())
-        .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
-        })
+        .filter(|p| p.is_file() && shared::image_files::is_image_file(p))
         .collect();
     paths.sort();
     Ok(paths)
@@ -368,6 +360,29 @@ mod tests {
         let mut looped = FolderSource::open(dir.path(), size, true).unwrap();
         for want in [10, 20, 10] {
             assert!(next(&mut looped).unwrap().iter().all(|&v| v == want));
+        }
+    }
+
+    #[test]
+    fn every_format_of_the_image_list_is_played() {
+        let dir = tempfile::tempdir().unwrap();
+        // Lossless formats, so each frame's grey level identifies its file.
+        let files = [
+            "a.bmp", "b.tiff", "c.webp", "d.ppm", "e.tga", "f.gif", "g.PNG",
+        ];
+        for (i, name) in files.iter().enumerate() {
+            png(dir.path(), name, 8, 6, 10 * (i as u8 + 1));
+        }
+        let size = FrameSize {
+            width: 4,
+            height: 4,
+        };
+        let mut once = FolderSource::open(dir.path(), size, false).unwrap();
+        assert_eq!(once.len(), files.len());
+        for (i, name) in files.iter().enumerate() {
+            let want = 10 * (i as u8 + 1);
+            let frame = next(&mut once).unwrap();
+            assert!(frame.iter().all(|&v| v == want), "{name}");
         }
     }
 

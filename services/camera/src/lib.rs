@@ -77,7 +77,7 @@ impl FromStr for FrameSize {
 pub enum SourceSpec {
     /// A V4L2 camera by index (`v4l:0` is `/dev/video0`).
     V4l(u32),
-    /// A folder of PNG/JPEG images, played in name order.
+    /// A folder of images (PNG, JPEG, BMP, TIFF, WebP, …), played in name order.
     Folder(PathBuf),
     /// A moving test pattern with the frame number and time drawn in.
     Synthetic,
@@ -154,7 +154,7 @@ pub enum SourceError {
     },
     /// The folder holds no image that decodes.
     #[error(
-        "image folder {path}: no readable PNG or JPEG image ({tried} tried){detail} — put images there or use \
+        "image folder {path}: no readable image (PNG, JPEG, BMP, GIF, TIFF, WebP, PNM, TGA) ({tried} tried){detail} — put images there or use \
          `--source synthetic`"
     )]
     NoImages {

@@ -12,7 +12,7 @@ use clap::Parser;
 #[derive(Parser, Debug)]
 #[command(name = "camera", version)]
 struct Args {
-    /// Where frames come from: `v4l:INDEX` (a V4L2 camera, /dev/videoINDEX), `folder:PATH` (PNG/JPEG images in
+    /// Where frames come from: `v4l:INDEX` (a V4L2 camera, /dev/videoINDEX), `folder:PATH` (images in
     /// name order) or `synthetic` (a moving pattern with the frame number and time drawn in).
     #[arg(long)]
     source: SourceSpec,

@@ -64,7 +64,7 @@ struct Args {
     #[arg(long)]
     dynamic_batch: bool,
 
-    /// PNG or JPEG images.
+    /// Image files (PNG, JPEG, BMP, GIF, TIFF, WebP, PNM, TGA).
     #[arg(value_name = "IMAGE")]
     images: Vec<PathBuf>,
 }

@@ -14,9 +14,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-/// File name endings read as images (the decoders the `vision` crate has).
-const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
-
 /// How the folder is organised.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Layout {
@@ -87,7 +84,9 @@ impl Dataset {
         let mut classes = 0;
         for dir in &dirs {
             let inner = sorted_entries(&dir.path)?;
-            let has_images = inner.iter().any(|e| !e.is_dir && is_image(&e.path));
+            let has_images = inner
+                .iter()
+                .any(|e| !e.is_dir && shared::image_files::is_image_file(&e.path));
             let has_dirs = inner.iter().any(|e| e.is_dir);
             match (has_dirs, has_images) {
                 (true, false) => splits += 1,
@@ -260,12 +259,6 @@ pub fn angular_distance(a: f32, b: f32) -> f32 {
     d.min(360.0 - d)
 }
 
-fn is_image(path: &Path) -> bool {
-    path.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| IMAGE_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)))
-}
-
 struct Entry {
     name: String,
     path: PathBuf,
@@ -299,7 +292,7 @@ fn read_classes(dir: &Path) -> Result<(BTreeMap<String, Vec<PathBuf>>, usize)> {
     for class in sorted_entries(dir)?.into_iter().filter(|e| e.is_dir) {
         let mut images = Vec::new();
         for entry in sorted_entries(&class.path)? {
-            if !entry.is_dir && is_image(&entry.path) {
+            if !entry.is_dir && shared::image_files::is_image_file(&entry.path) {
                 images.push(entry.path);
             } else {
                 ignored += 1;
@@ -343,6 +336,10 @@ mod tests {
             "a/x.jpg",
             "a/y.JPG",
             "a/notes.txt",
+            "c/obj1__0.ppm",
+            "c/obj1__5.bmp",
+            "c/obj1__10.tif",
+            "c/obj1__15.webp",
         ] {
             touch(&dir.path().join(f));
         }
@@ -350,10 +347,16 @@ mod tests {
         let d = Dataset::open(dir.path(), None, "test").unwrap();
         assert_eq!(d.layout, Layout::Classes);
         let names: Vec<&str> = d.classes.iter().map(|c| c.name.as_str()).collect();
-        assert_eq!(names, ["a", "b"]);
+        assert_eq!(names, ["a", "b", "c"]);
         assert!(d.classes[0].enrol[0].ends_with("a/x.jpg"));
         assert!(d.classes[1].enrol[0].ends_with("b/000.png"));
         assert_eq!(d.classes[1].ask.len(), 3);
+        assert!(d.classes[2].enrol[0].ends_with("c/obj1__0.ppm"));
+        assert_eq!(
+            d.classes[2].ask.len(),
+            4,
+            "ppm, bmp, tif and webp are images too"
+        );
         assert_eq!(d.ignored_files, 1);
         assert!(Dataset::open(dir.path(), Some("train"), "test").is_err());
     }

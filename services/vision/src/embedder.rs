@@ -87,7 +87,8 @@ pub struct RgbImage {
 }
 
 impl RgbImage {
-    /// Reads and decodes a PNG or JPEG file into RGB (alpha dropped, grey expanded).
+    /// Reads and decodes an image file (any format of `shared::image_files`, recognised by its content) into RGB
+    /// (alpha dropped, grey expanded).
     pub fn open(path: &Path) -> Result<Self> {
         let read_error = |message: String| VisionError::ImageRead {
             path: path.to_owned(),
@@ -362,7 +363,7 @@ impl Embedder {
         Ok(features)
     }
 
-    /// The feature vector of an image file (PNG or JPEG).
+    /// The feature vector of an image file (PNG, JPEG, BMP, TIFF, WebP, …).
     pub fn embed_path(&mut self, path: &Path) -> Result<Vec<f32>> {
         let image = RgbImage::open(path)?;
         self.embed_rgb(&image.data, image.width, image.height)
