@@ -1,9 +1,11 @@
 //! Feature vectors of image files through the `vision` crate (the agent's own code), computed once and cached.
 //!
 //! One file per (image, model, feature choice): `CACHE/<model>/<feature>/<hash>.f32`. The hash covers the
-//! image's path, size and modification time, the model file's size and modification time and the whole model
-//! spec (preprocessing included), so a changed image, model or setting is computed again. The file repeats the
-//! text that was hashed, so a hash collision reads as a miss, never as another image's feature.
+//! image file's content (SHA-256) and size, the model file's size and modification time and the whole model
+//! spec (preprocessing included), so a changed image, model or setting is computed again, while a data set that
+//! was copied, moved or unpacked again (new paths, new modification times) is still found. The file repeats the
+//! text that was hashed, so a hash collision of the file name reads as a miss, never as another image's
+//! feature.
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -12,6 +14,7 @@ use std::time::UNIX_EPOCH;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use sha2::{Digest, Sha256};
 use vision::{Embedder, EmbedderOptions, ModelSpec, RgbImage, VisionError};
 
 const MAGIC: &[u8; 8] = b"WITFEAT1";
@@ -188,15 +191,14 @@ impl FeatureSource {
         Ok(())
     }
 
-    /// The text hashed for the cache file of `path`, or `None` when the image has no metadata.
+    /// The text hashed for the cache file of `path`, or `None` when the file cannot be read.
     fn key(&self, path: &Path) -> Option<String> {
-        let meta = std::fs::metadata(path).ok()?;
-        let canonical = path.canonicalize().ok()?;
+        let bytes = std::fs::read(path).ok()?;
+        let digest = Sha256::digest(&bytes);
+        let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
         Some(format!(
-            "{}|{}|{:?}|{}|{}|{}",
-            canonical.display(),
-            meta.len(),
-            mtime_ns(&meta),
+            "sha256:{hex}|{}|{}|{}|{}",
+            bytes.len(),
             self.spec.name,
             self.model_stamp,
             format_args!("{:?}", self.spec),
