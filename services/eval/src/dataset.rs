@@ -237,14 +237,17 @@ impl Item {
     }
 }
 
-/// The view angle a file name carries, in degrees: COIL-100's `obj7__35.png` (after a double underscore) or
-/// a name that is only a number (`035.png`), when the number is below 360. Other names (`Milk_030.jpg`, a
-/// running number after one underscore) carry none.
+/// The view angle a file name carries, in degrees, when the number is below 360: COIL-100's `obj7__35.png`
+/// (after a double underscore), ALOI's `7_r35.png` (after `_r`), or a name that is only a number (`035.png`).
+/// Other names (`Milk_030.jpg`, a running number after one underscore) carry none.
 pub fn angle_of(path: &Path) -> Option<f32> {
     let stem = path.file_stem()?.to_str()?;
-    let digits = match stem.rsplit_once("__") {
-        Some((_, tail)) => tail,
-        None => stem,
+    let digits = if let Some((_, tail)) = stem.rsplit_once("__") {
+        tail
+    } else if let Some((_, tail)) = stem.rsplit_once("_r") {
+        tail
+    } else {
+        stem
     };
     if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
@@ -321,6 +324,9 @@ mod tests {
         assert_eq!(angle_of(Path::new("Milk_030.jpg")), None);
         assert_eq!(angle_of(Path::new("obj1__400.png")), None);
         assert_eq!(angle_of(Path::new("obj1__.png")), None);
+        assert_eq!(angle_of(Path::new("aloi/12/12_r355.png")), Some(355.0));
+        assert_eq!(angle_of(Path::new("12_r360.png")), None);
+        assert_eq!(angle_of(Path::new("jar_red.png")), None);
         assert_eq!(angular_distance(350.0, 0.0), 10.0);
         assert_eq!(angular_distance(0.0, 180.0), 180.0);
         assert_eq!(angular_distance(90.0, 300.0), 150.0);
