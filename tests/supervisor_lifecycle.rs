@@ -149,6 +149,67 @@ fn up_status_logs_down() {
     td.run("supervisor", &["logs", "writer", "-n", "1"]).ok();
 }
 
+/// The `Cpus_allowed_list` of every thread of `pid`.
+fn cpus_of(pid: u64) -> Vec<String> {
+    let tasks =
+        std::fs::read_dir(format!("/proc/{pid}/task")).expect("read the threads of an agent");
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("status")).ok())
+        .filter_map(|status| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+                .map(|v| v.trim().to_owned())
+        })
+        .collect()
+}
+
+#[test]
+fn an_agent_with_cpus_runs_only_there_and_keeps_them_after_a_restart() {
+    let td = TestDomain::new("supcpus");
+    // The last CPU this test may use: pinning there differs from the default on any machine with two or more.
+    let mine = cpus_of(std::process::id() as u64);
+    let last = mine[0]
+        .rsplit([',', '-'])
+        .next()
+        .and_then(|c| c.parse::<usize>().ok())
+        .expect("a CPU list");
+    let pinned = writer("pinned", "counter").replace(
+        "name = \"pinned\"\n",
+        &format!("name = \"pinned\"\ncpus = [{last}]\n"),
+    );
+    let cfg = process_set(&td, &format!("{pinned}{}", writer("free", "other")));
+    // The daemon pinned too: it runs a housekeeping thread beside its main one.
+    let text = std::fs::read_to_string(&cfg).unwrap().replace(
+        "binary = \"blackboardd\"\n",
+        &format!("binary = \"blackboardd\"\ncpus = [{last}]\n"),
+    );
+    std::fs::write(&cfg, text).unwrap();
+    let (_guard, out) = up(&td, &cfg);
+    assert_eq!(out.code, Some(0), "up: {out:?}");
+    let s = wait_for(&td, "every agent connected", all_connected);
+    let daemon = cpus_of(agent(&s, "blackboardd")["pid"].as_u64().unwrap());
+    assert!(daemon.len() > 1, "the daemon's threads: {daemon:?}");
+    assert!(daemon.iter().all(|c| *c == last.to_string()), "{daemon:?}");
+    let pid = agent(&s, "pinned")["pid"].as_u64().unwrap();
+    assert!(cpus_of(pid).iter().all(|c| *c == last.to_string()));
+    let free = agent(&s, "free")["pid"].as_u64().unwrap();
+    assert_eq!(
+        cpus_of(free),
+        [mine[0].clone()],
+        "an agent without cpus is not pinned"
+    );
+
+    // SAFETY: plain kill(2) of the supervised agent.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let s = wait_for(&td, "the pinned writer back", |s| {
+        agent(s, "pinned")["pid"].as_u64().is_some_and(|p| p != pid) && all_connected(s)
+    });
+    let again = agent(&s, "pinned")["pid"].as_u64().unwrap();
+    assert!(cpus_of(again).iter().all(|c| *c == last.to_string()));
+}
+
 #[test]
 fn a_killed_agent_and_a_killed_daemon_are_restarted() {
     let td = TestDomain::new("supcrash");

@@ -208,15 +208,25 @@ impl Agent {
             .stdout(log)
             .stderr(err)
             .process_group(0);
-        // SAFETY: prctl is async-signal-safe and touches only the child's own attributes.
+        let cpus = cpu_set(&self.spec.cpus);
+        // SAFETY: prctl and sched_setaffinity are async-signal-safe system calls on the child's own attributes;
+        // the CPU set was built before the fork, so nothing here allocates.
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong);
+                if let Some(set) = &cpus {
+                    if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) != 0
+                    {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                }
                 Ok(())
             });
         }
-        cmd.spawn()
-            .map_err(|e| format!("{}: {e}", program.display()))
+        cmd.spawn().map_err(|e| match self.spec.cpus.as_slice() {
+            [] => format!("{}: {e}", program.display()),
+            cpus => format!("{} (to run on CPUs {cpus:?}): {e}", program.display()),
+        })
     }
 
     /// Reaps its process if it ended and applies the policy. Returns whether anything changed.
@@ -397,6 +407,22 @@ impl Agent {
 pub fn backoff(initial: Duration, max: Duration, n: u32) -> Duration {
     let factor = 2f64.powi(n.saturating_sub(1).min(30) as i32);
     Duration::from_secs_f64((initial.as_secs_f64() * factor).min(max.as_secs_f64()))
+}
+
+/// The affinity mask of `cpus`, `None` for no pinning.
+fn cpu_set(cpus: &[usize]) -> Option<libc::cpu_set_t> {
+    if cpus.is_empty() {
+        return None;
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET ignores indices past CPU_SETSIZE, and the config
+    // only lets through CPUs this process may use.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus {
+            libc::CPU_SET(c, &mut set);
+        }
+        Some(set)
+    }
 }
 
 fn signal_group(pid: u32, sig: i32) {

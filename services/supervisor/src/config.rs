@@ -104,6 +104,8 @@ pub struct AgentSpec {
     pub policy: Policy,
     /// Whether this is the blackboard daemon: started first, waited for, stopped last.
     pub daemon: bool,
+    /// CPUs the process (and every thread it starts) may run on; empty: wherever the scheduler likes.
+    pub cpus: Vec<usize>,
 }
 
 /// A loaded and checked process set.
@@ -186,6 +188,8 @@ struct AgentSection {
     #[serde(default)]
     env: BTreeMap<String, String>,
     daemon: Option<bool>,
+    #[serde(default)]
+    cpus: Vec<i64>,
     #[serde(default = "yes")]
     enabled: bool,
     restart: Option<RestartPolicy>,
@@ -216,6 +220,7 @@ struct Override {
     args: Option<Vec<String>>,
     #[serde(default)]
     env: BTreeMap<String, String>,
+    cpus: Option<Vec<i64>>,
     enabled: Option<bool>,
 }
 
@@ -317,12 +322,16 @@ pub fn parse(text: &str, path: &Path, profile: Option<&str>) -> Result<ProcessSe
         let daemon = a
             .daemon
             .unwrap_or_else(|| spec::file_name(&binary) == "blackboardd");
+        let cpus = o.and_then(|o| o.cpus.as_ref()).unwrap_or(&a.cpus);
+        let cpus = check_cpus(cpus, &usable_cpus())
+            .map_err(|m| invalid(format!("agent {}: {m}", a.name)))?;
         agents.push(AgentSpec {
             name: a.name.clone(),
             command,
             env,
             policy,
             daemon,
+            cpus,
         });
     }
     if agents.iter().filter(|a| a.daemon).count() > 1 {
@@ -344,6 +353,48 @@ pub fn parse(text: &str, path: &Path, profile: Option<&str>) -> Result<ProcessSe
         settings,
         agents,
     })
+}
+
+/// The CPUs this process may use (its own affinity, which a child can only narrow), in ascending order.
+fn usable_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, and sched_getaffinity writes at most its size.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+/// `cpus = [..]` of an agent: each CPU once, each one this machine lets us use.
+fn check_cpus(cpus: &[i64], usable: &[usize]) -> Result<Vec<usize>, String> {
+    let list = |cs: &[usize]| {
+        cs.iter()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut out = Vec::with_capacity(cpus.len());
+    for &c in cpus {
+        let cpu = usize::try_from(c)
+            .ok()
+            .filter(|c| usable.contains(c))
+            .ok_or_else(|| {
+                format!(
+                    "cpus: CPU {c} is not one this process may use (usable: {})",
+                    list(usable)
+                )
+            })?;
+        if out.contains(&cpu) {
+            return Err(format!("cpus: CPU {cpu} is listed twice"));
+        }
+        out.push(cpu);
+    }
+    out.sort_unstable();
+    Ok(out)
 }
 
 /// Agent names become file names and command words: keep them plain.
@@ -485,5 +536,38 @@ args = ["--source", "folder:/data/images"]
             .unwrap_err()
             .to_string()
             .contains("sometimes"));
+    }
+
+    #[test]
+    fn cpus_pin_an_agent_and_bad_cpus_are_named() {
+        let usable = usable_cpus();
+        let first = usable[0];
+        let text = format!(
+            "[[agent]]\nname='blackboardd'\nbinary='blackboardd'\ncpus=[{first}]\n\
+             [[agent]]\nname='camera'\nbinary='camera'\n\
+             [profiles.pinned.camera]\ncpus=[{first}]\n"
+        );
+        let set = p(&text, None).unwrap();
+        assert_eq!(set.agent("blackboardd").unwrap().cpus, [first]);
+        assert!(
+            set.agent("camera").unwrap().cpus.is_empty(),
+            "no pinning unless asked"
+        );
+        let set = p(&text, Some("pinned")).unwrap();
+        assert_eq!(set.agent("camera").unwrap().cpus, [first]);
+
+        let with = |cpus: &str| format!("[[agent]]\nname='a'\nbinary='x'\ncpus={cpus}\n");
+        let e = p(&with("[4096]"), None).unwrap_err().to_string();
+        assert!(e.contains("agent a: cpus: CPU 4096 is not one"), "{e}");
+        assert!(e.contains(&format!("usable: {first}")), "{e}");
+        let e = p(&with("[-1]"), None).unwrap_err().to_string();
+        assert!(e.contains("CPU -1"), "{e}");
+        let e = p(&with(&format!("[{first}, {first}]")), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("listed twice"), "{e}");
+        let e = p(&with("'0-1'"), None).unwrap_err().to_string();
+        assert!(e.contains("cpus"), "{e}");
+        assert_eq!(check_cpus(&[3, 1], &[0, 1, 2, 3]).unwrap(), [1, 3]);
     }
 }

@@ -203,8 +203,12 @@ fn check(args: &SetArgs) -> anyhow::Result<i32> {
                 format!("MISSING — {e}")
             }
         };
+        let pinned = match a.cpus.as_slice() {
+            [] => String::new(),
+            cpus => format!(" (on CPUs {cpus:?})"),
+        };
         println!(
-            "  {:<12} {:<10} {}\n  {:<12} {:<10} → {found}",
+            "  {:<12} {:<10} {}{pinned}\n  {:<12} {:<10} → {found}",
             a.name,
             format!("{:?}", a.policy.restart).to_lowercase(),
             a.command,
