@@ -1,6 +1,7 @@
 //! The `camera` agent as a process: a missing device or an empty folder is a clear error naming the
 //! alternatives; the synthetic source writes fresh frames of any size from 16×16 to 8 MB, never faster than
-//! `--fps`, and exits 0 on SIGTERM; a folder with `--hold` shows each image for many frames, in name order.
+//! `--fps`, and exits 0 on SIGTERM; a folder with `--hold` shows each image for many frames, in name order; a
+//! video file plays in real time and ends by itself with `--once`, and one ffmpeg cannot read is refused.
 
 use std::time::{Duration, Instant};
 
@@ -208,4 +209,86 @@ fn a_held_folder_repeats_each_image_in_name_order() {
         inner.iter().all(|(_, n)| *n >= 2),
         "each image is held: {runs:?}"
     );
+}
+
+#[test]
+fn a_video_file_plays_in_real_time_once_and_a_bad_one_is_refused() {
+    let td = TestDomain::new("camvideo");
+    let dir = tempfile::tempdir().unwrap();
+    // Two photos of the model cache, one second each, as a 10 frames/s H.264 video made by ffmpeg.
+    for (photo, name) in [("chelsea.png", "0.png"), ("coffee.png", "1.png")] {
+        let from = shared::paths::images_dir().join("skimage").join(photo);
+        assert!(
+            from.is_file(),
+            "{} is missing: run scripts/fetch-models",
+            from.display()
+        );
+        let status = std::process::Command::new("ffmpeg")
+            .args(["-nostdin", "-loglevel", "error", "-i"])
+            .arg(&from)
+            .args(["-vf", "scale=320:240", "-y"])
+            .arg(dir.path().join(name))
+            .status()
+            .expect("ffmpeg runs (scripts/setup installs it)");
+        assert!(status.success());
+    }
+    let video = dir.path().join("objects.mp4");
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-nostdin", "-loglevel", "error", "-framerate", "1", "-i"])
+        .arg(dir.path().join("%d.png"))
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p", "-r", "10", "-y"])
+        .arg(&video)
+        .status()
+        .expect("ffmpeg runs");
+    assert!(status.success(), "ffmpeg made no test video");
+
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"not a video").unwrap();
+    let out = td
+        .run(
+            "camera",
+            &["--source", &format!("video:{}", junk.display())],
+        )
+        .no_panic();
+    assert_eq!(out.code, Some(1), "{out:?}");
+    assert!(
+        out.stderr.contains("junk.mp4") && out.stderr.contains("folder:PATH"),
+        "{}",
+        out.stderr
+    );
+
+    let mut daemon = td.start_daemon();
+    let space = Space::builder("test-reader")
+        .domain(td.domain().clone())
+        .wait_for_daemon(Some(Duration::from_secs(10)))
+        .open()
+        .unwrap();
+    let source = format!("video:{}", video.display());
+    let started = Instant::now();
+    let mut camera = td.spawn_piped(
+        "camera",
+        &[
+            "--source", &source, "--size", "64x48", "--fps", "20", "--once",
+        ],
+    );
+    let seen = fingerprints(&space, "camera", Duration::from_secs(4));
+    assert_eq!(
+        camera.wait_for(Duration::from_secs(10)),
+        Some(0),
+        "a video played once ends by itself"
+    );
+    let took = started.elapsed();
+    drop(space);
+    assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
+
+    // Two seconds of video at 20 frames/s: about 40 frames, the cat's then the cup's.
+    assert!((25..=45).contains(&seen.len()), "{} frames", seen.len());
+    assert!(
+        took >= Duration::from_millis(1500),
+        "played in real time, not in {took:?}"
+    );
+    let changes = seen.windows(2).filter(|w| w[0] != w[1]).count();
+    assert!(changes >= 1, "the picture changes from the cat to the cup");
+    let (first, last) = (seen[0], seen[seen.len() - 1]);
+    assert_ne!(first, last, "it ends on the other photo");
 }

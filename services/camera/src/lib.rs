@@ -1,5 +1,5 @@
 //! The camera agent's logic: where frames come from ([`FrameSource`]: a V4L2 device, a folder of images, a
-//! synthetic pattern) and the real-time loop that writes them to the blackboard's `camera` key zero-copy
+//! video file, a synthetic pattern) and the real-time loop that writes them to the blackboard's `camera` key zero-copy
 //! ([`run`]). The `camera` binary only parses arguments and calls into this crate, so tests can drive a source
 //! without a process.
 //!
@@ -17,6 +17,7 @@ pub mod resize;
 pub mod run;
 pub mod synthetic;
 pub mod v4l;
+pub mod video;
 
 use std::fmt;
 use std::path::PathBuf;
@@ -27,6 +28,7 @@ pub use folder::FolderSource;
 pub use run::{run, RunOptions, RunReport};
 pub use synthetic::SyntheticSource;
 pub use v4l::V4lSource;
+pub use video::VideoSource;
 
 /// Width and height of the frames written, in pixels (RGB, 3 bytes each).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,12 +81,14 @@ pub enum SourceSpec {
     V4l(u32),
     /// A folder of images (PNG, JPEG, BMP, TIFF, WebP, …), played in name order.
     Folder(PathBuf),
+    /// A video file (any format ffmpeg reads), resampled to the frame rate.
+    Video(PathBuf),
     /// A moving test pattern with the frame number and time drawn in.
     Synthetic,
 }
 
 /// The `--source` forms, for messages.
-pub const SOURCE_FORMS: &str = "`v4l:INDEX`, `folder:PATH` or `synthetic`";
+pub const SOURCE_FORMS: &str = "`v4l:INDEX`, `folder:PATH`, `video:FILE` or `synthetic`";
 
 impl FromStr for SourceSpec {
     type Err = String;
@@ -106,6 +110,14 @@ impl FromStr for SourceSpec {
             }
             return Ok(SourceSpec::Folder(PathBuf::from(path)));
         }
+        if let Some(path) = s.strip_prefix("video:") {
+            if path.is_empty() {
+                return Err(
+                    "camera source `video:` needs a file (e.g. video:./objects.mp4)".to_owned(),
+                );
+            }
+            return Ok(SourceSpec::Video(PathBuf::from(path)));
+        }
         Err(format!("unknown camera source {s:?}; use {SOURCE_FORMS}"))
     }
 }
@@ -115,6 +127,7 @@ impl fmt::Display for SourceSpec {
         match self {
             SourceSpec::V4l(i) => write!(f, "v4l:{i}"),
             SourceSpec::Folder(p) => write!(f, "folder:{}", p.display()),
+            SourceSpec::Video(p) => write!(f, "video:{}", p.display()),
             SourceSpec::Synthetic => f.write_str("synthetic"),
         }
     }
@@ -126,7 +139,7 @@ pub enum SourceError {
     /// No camera at that index, or it cannot be opened.
     #[error(
         "camera {index}: {message} — no usable V4L2 camera here{found}; use `--source folder:PATH` to replay \
-         images or `--source synthetic` for a test pattern"
+         images, `--source video:FILE` to replay a video or `--source synthetic` for a test pattern"
     )]
     NoDevice {
         /// The requested index.
@@ -164,6 +177,14 @@ pub enum SourceError {
         tried: usize,
         /// The first failure, if any.
         detail: String,
+    },
+    /// The video file cannot be played.
+    #[error("video {path}: {message} — or use `--source folder:PATH` to replay images")]
+    Video {
+        /// The file.
+        path: PathBuf,
+        /// Why, with what ffmpeg said.
+        message: String,
     },
     /// The source came to its end (`--once`).
     #[error("the source has no more frames")]
@@ -212,6 +233,7 @@ pub fn open(
                 None => source,
             })
         }
+        SourceSpec::Video(path) => Box::new(VideoSource::open(path, size, fps, !once)?),
         SourceSpec::Synthetic => Box::new(SyntheticSource::new(size)),
     })
 }
@@ -250,5 +272,10 @@ mod tests {
         );
         assert!("v4l:x".parse::<SourceSpec>().is_err());
         assert!("folder:".parse::<SourceSpec>().is_err());
+        assert_eq!(
+            "video:/v/objects.mp4".parse(),
+            Ok(SourceSpec::Video(PathBuf::from("/v/objects.mp4")))
+        );
+        assert!("video:".parse::<SourceSpec>().is_err());
     }
 }

@@ -13,7 +13,8 @@ use clap::Parser;
 #[command(name = "camera", version)]
 struct Args {
     /// Where frames come from: `v4l:INDEX` (a V4L2 camera, /dev/videoINDEX), `folder:PATH` (images in
-    /// name order) or `synthetic` (a moving pattern with the frame number and time drawn in).
+    /// name order), `video:FILE` (any video ffmpeg reads, resampled to --fps) or `synthetic` (a moving
+    /// pattern with the frame number and time drawn in).
     #[arg(long)]
     source: SourceSpec,
     /// Frames per second, at most (late frames skip ahead rather than drift).
@@ -31,10 +32,10 @@ struct Args {
     /// Seconds each frame stays valid.
     #[arg(long, default_value_t = 0.1)]
     validity: f64,
-    /// Start again after the last image of a folder (the default).
+    /// Start again after the last image of a folder or the end of a video (the default).
     #[arg(long = "loop", conflicts_with = "once")]
     looped: bool,
-    /// Play a folder's images once (a device or the pattern: one frame), then exit.
+    /// Play a folder's images or a video once (a device or the pattern: one frame), then exit.
     #[arg(long)]
     once: bool,
     /// With a folder: show each image for SECONDS (frames still come at --fps, repeating it), counted from the
@@ -79,7 +80,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let hold = args.hold.map(Duration::from_secs_f64);
     let mut source = camera::open(&args.source, args.size, args.fps, args.once, hold)?;
     let max_frames = match (&args.source, args.once) {
-        (SourceSpec::Folder(_), _) | (_, false) => args.frames,
+        (SourceSpec::Folder(_) | SourceSpec::Video(_), _) | (_, false) => args.frames,
         (_, true) => Some(1),
     };
     let space = match blackboard::Space::builder("camera").domain(domain).open() {
