@@ -124,6 +124,21 @@ fn transcribe_refuses_bad_wavs_by_name() {
 }
 
 #[test]
+fn transcribe_refuses_media_it_cannot_decode_by_name() {
+    let scratch = Scratch::new("badmedia-transcribe");
+    let td = TestDomain::new("speechbadmd");
+    let junk = scratch.0.join("junk.mp4");
+    std::fs::write(&junk, b"not a recording").expect("write");
+    let out = td.run("transcribe", &[&junk.display().to_string()]);
+    assert_clear_failure(&out, "junk.mp4", &["junk.mp4", "ffmpeg"]);
+    let missing = scratch.0.join("none.ogg");
+    let out = td.run("transcribe", &[&missing.display().to_string()]);
+    assert_clear_failure(&out, "none.ogg", &["none.ogg", "no such file"]);
+    let out = td.run("listener", &["--source", "media:"]);
+    assert_clear_failure(&out, "listener --source media:", &["media:PATH"]);
+}
+
+#[test]
 fn transcribe_and_transcriber_refuse_corrupt_models() {
     let scratch = Scratch::new("badmodel");
     let wav = record(&scratch.0, "good.wav", "What is this?");

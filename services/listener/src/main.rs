@@ -20,7 +20,8 @@ struct Args {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long)]
     domain: Option<String>,
-    /// `mic`, `mic:NAME`, or `wav:PATH[,PATH...]` (replayed in real time with silence between files).
+    /// `mic`, `mic:NAME`, `wav:PATH[,PATH...]` (replayed in real time with silence between files), or
+    /// `media:PATH[,PATH...]` (the same for the sound of any audio or video file, decoded by ffmpeg).
     #[arg(long, default_value = "mic")]
     source: String,
     /// RMS of an int16 chunk above which it counts as speech (the paper: 300).

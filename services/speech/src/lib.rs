@@ -2,8 +2,9 @@
 //!
 //! - [`wav`]: strict loading of 16 kHz 16-bit PCM wav files (and writing them);
 //! - [`vad`]: the paper's listener segmentation (energy threshold 300 on int16 RMS, 0.3 s pause), streaming;
-//! - [`source`]: where audio comes from, `mic[:NAME]` (cpal capture, resampled to 16 kHz) or
-//!   `wav:PATH[,PATH...]` (files replayed in real time with silence between them), as one chunk stream;
+//! - [`source`]: where audio comes from, `mic[:NAME]` (cpal capture, resampled to 16 kHz),
+//!   `wav:PATH[,PATH...]` (files replayed in real time with silence between them) or `media:PATH[,PATH...]`
+//!   (the same for any audio or video file, decoded by ffmpeg — [`media`]), as one chunk stream;
 //! - [`transcriber`]: Whisper (whisper-rs, ggml models, tiny.en by default) tuned for short commands;
 //! - [`voice`]: the robot's voice, espeak-ng played on the default output device or a declared fallback.
 //!
@@ -17,6 +18,7 @@
 
 #![warn(missing_docs)]
 
+pub mod media;
 pub mod resample;
 pub mod source;
 pub mod transcriber;

@@ -2,7 +2,9 @@
 //!
 //! A source is named by a string, so an agent's `--source` flag and the configuration file can pick it:
 //! - `mic` (the default input device) or `mic:NAME` (the input device whose name or id is NAME);
-//! - `wav:PATH[,PATH...]`: the files, replayed in real time, with silence between them and after the last.
+//! - `wav:PATH[,PATH...]`: the files, replayed in real time, with silence between them and after the last;
+//! - `media:PATH[,PATH...]`: the same for any audio or video file ffmpeg reads (its sound converted to 16 kHz
+//!   mono), e.g. a phone's video of a teaching session.
 //!
 //! Both produce the same chunks ([`AudioSource::next_chunk`]), so the listener agent cannot tell them apart.
 
@@ -26,6 +28,8 @@ pub enum SourceSpec {
     Mic(Option<String>),
     /// Wav files to replay in order.
     Wav(Vec<PathBuf>),
+    /// Audio or video files to replay in order, decoded by ffmpeg.
+    Media(Vec<PathBuf>),
 }
 
 impl FromStr for SourceSpec {
@@ -44,19 +48,29 @@ impl FromStr for SourceSpec {
             ("mic", None) => Ok(Self::Mic(None)),
             ("mic", Some(name)) if name.trim().is_empty() => Ok(Self::Mic(None)),
             ("mic", Some(name)) => Ok(Self::Mic(Some(name.to_owned()))),
-            ("wav", Some(paths)) => {
+            (kind @ ("wav" | "media"), Some(paths)) => {
                 let paths: Vec<PathBuf> = paths
                     .split(',')
                     .filter(|p| !p.trim().is_empty())
                     .map(PathBuf::from)
                     .collect();
                 if paths.is_empty() {
-                    return Err(bad("`wav:` needs at least one path: `wav:PATH[,PATH...]`"));
+                    return Err(bad(&format!(
+                        "`{kind}:` needs at least one path: `{kind}:PATH[,PATH...]`"
+                    )));
                 }
-                Ok(Self::Wav(paths))
+                Ok(if kind == "wav" {
+                    Self::Wav(paths)
+                } else {
+                    Self::Media(paths)
+                })
             }
-            ("wav", None) => Err(bad("`wav` needs paths: `wav:PATH[,PATH...]`")),
-            _ => Err(bad("expected `mic`, `mic:NAME` or `wav:PATH[,PATH...]`")),
+            (kind @ ("wav" | "media"), None) => Err(bad(&format!(
+                "`{kind}` needs paths: `{kind}:PATH[,PATH...]`"
+            ))),
+            _ => Err(bad(
+                "expected `mic`, `mic:NAME`, `wav:PATH[,PATH...]` or `media:PATH[,PATH...]`",
+            )),
         }
     }
 }
@@ -66,9 +80,14 @@ impl std::fmt::Display for SourceSpec {
         match self {
             Self::Mic(None) => write!(f, "mic"),
             Self::Mic(Some(name)) => write!(f, "mic:{name}"),
-            Self::Wav(paths) => {
+            Self::Wav(paths) | Self::Media(paths) => {
                 let joined: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
-                write!(f, "wav:{}", joined.join(","))
+                let kind = if matches!(self, Self::Wav(_)) {
+                    "wav"
+                } else {
+                    "media"
+                };
+                write!(f, "{kind}:{}", joined.join(","))
             }
         }
     }
@@ -109,10 +128,13 @@ pub enum SourceError {
     /// A replay file is unusable.
     #[error(transparent)]
     Wav(#[from] WavError),
+    /// A media file's sound cannot be decoded.
+    #[error(transparent)]
+    Media(#[from] crate::media::MediaError),
     /// There is no usable capture device.
     #[error(
         "no sound input device ({reason}); to run without a microphone, replay recordings with \
-         `--source wav:PATH[,PATH...]`"
+         `--source wav:PATH[,PATH...]` (or any audio or video file with `--source media:PATH[,PATH...]`)"
     )]
     NoInputDevice {
         /// What the sound system said.
@@ -171,6 +193,7 @@ pub fn open(
     Ok(match spec {
         SourceSpec::Mic(name) => Box::new(MicSource::open(name.as_deref(), options.chunk_samples)?),
         SourceSpec::Wav(paths) => Box::new(WavReplay::open(paths, options)?),
+        SourceSpec::Media(paths) => Box::new(WavReplay::open_media(paths, options)?),
     })
 }
 
@@ -193,7 +216,27 @@ mod tests {
             "wav:a.wav,dir/b.wav".parse::<SourceSpec>().unwrap(),
             SourceSpec::Wav(vec!["a.wav".into(), "dir/b.wav".into()])
         );
-        for bad in ["", "wav", "wav:", "wav:,", "camera:0", "microphone"] {
+        assert_eq!(
+            "media:talk.mp4".parse::<SourceSpec>().unwrap(),
+            SourceSpec::Media(vec!["talk.mp4".into()])
+        );
+        assert_eq!(
+            "media:a.ogg,b.mp3"
+                .parse::<SourceSpec>()
+                .unwrap()
+                .to_string(),
+            "media:a.ogg,b.mp3"
+        );
+        for bad in [
+            "",
+            "wav",
+            "wav:",
+            "wav:,",
+            "media",
+            "media:",
+            "camera:0",
+            "microphone",
+        ] {
             assert!(bad.parse::<SourceSpec>().is_err(), "{bad}");
         }
         let round = "wav:x.wav,y.wav".parse::<SourceSpec>().unwrap();

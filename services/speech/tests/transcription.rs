@@ -1,4 +1,5 @@
-//! Whisper on synthesized commands: file by file, and through the listener's path (replay source + segmenter).
+//! Whisper on synthesized commands: file by file, and through the listener's path (replay source + segmenter),
+//! from wav files and from the sound track of videos.
 
 mod common;
 
@@ -53,6 +54,49 @@ fn replayed_commands_are_segmented_and_transcribed() {
         utterances.extend(seg.push(&chunk));
     }
     assert_eq!(utterances.len(), 3, "one utterance per file");
+    let mut t = transcriber();
+    for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
+        let got = t
+            .transcribe(&u.samples)
+            .unwrap()
+            .expect("speech must give text");
+        assert_eq!(normalize(&got.text), normalize(text), "{name}: {got:?}");
+    }
+}
+
+#[test]
+fn the_sound_of_a_video_is_segmented_and_transcribed() {
+    // What a phone records: each command spoken over a picture, as H.264 + AAC in mp4 at 48 kHz stereo.
+    let dir = tempfile::tempdir().unwrap();
+    let mut videos = Vec::new();
+    for (name, text, voice) in common::COMMANDS {
+        let wav = common::utterance(dir.path(), name, text, voice);
+        let video = dir.path().join(format!("{name}.mp4"));
+        let status = std::process::Command::new("ffmpeg")
+            .args(["-nostdin", "-loglevel", "error", "-f", "lavfi", "-i"])
+            .arg("color=c=gray:s=160x120:r=10")
+            .arg("-i")
+            .arg(&wav)
+            .args(["-shortest", "-c:v", "libx264", "-pix_fmt", "yuv420p"])
+            .args(["-c:a", "aac", "-ar", "48000", "-ac", "2", "-y"])
+            .arg(&video)
+            .status()
+            .expect("ffmpeg runs (scripts/setup installs it)");
+        assert!(status.success(), "ffmpeg made no {name}.mp4");
+        videos.push(video);
+    }
+    let options = SourceOptions {
+        paced: false,
+        ..SourceOptions::default()
+    };
+    let mut src = source::open(&SourceSpec::Media(videos), &options).unwrap();
+    assert!(src.describe().starts_with("media:"), "{}", src.describe());
+    let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
+    let mut utterances = Vec::new();
+    while let Some(chunk) = src.next_chunk().unwrap() {
+        utterances.extend(seg.push(&chunk));
+    }
+    assert_eq!(utterances.len(), 3, "one utterance per video");
     let mut t = transcriber();
     for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
         let got = t

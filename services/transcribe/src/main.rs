@@ -1,4 +1,4 @@
-//! `transcribe WAV...`: prints what Whisper hears in each wav file, through the same `speech::transcriber` code
+//! `transcribe FILE...`: prints what Whisper hears in each wav file (or any audio or video file, via ffmpeg), through the same `speech::transcriber` code
 //! the transcriber agent runs, so a recording can be checked without starting the system.
 //!
 //! Output: one line per file, `PATH<TAB>TRANSCRIPT` (empty transcript when Whisper heard no speech), or with
@@ -14,7 +14,7 @@ use anyhow::Context;
 use clap::Parser;
 use speech::transcriber::{AudioContext, Transcriber, TranscriberConfig};
 
-/// Print the Whisper transcript of each wav file (16 kHz 16-bit PCM mono or stereo).
+/// Print the Whisper transcript of each wav file (16 kHz 16-bit PCM mono or stereo) or other audio/video file.
 #[derive(Debug, Parser)]
 #[command(name = "transcribe", version)]
 struct Args {
@@ -36,9 +36,23 @@ struct Args {
     /// One JSON object per line: path, text, audio seconds, wall and CPU seconds of the transcription.
     #[arg(long)]
     json: bool,
-    /// Wav files.
+    /// Wav files (16 kHz 16-bit PCM, read strictly), or any other audio or video file (its sound decoded by
+    /// ffmpeg to 16 kHz mono).
     #[arg(required = true)]
     wavs: Vec<PathBuf>,
+}
+
+/// The 16 kHz mono samples of `path`: a `.wav` as it is, anything else through ffmpeg.
+fn load(path: &std::path::Path) -> anyhow::Result<Vec<i16>> {
+    let is_wav = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
+    if is_wav {
+        Ok(speech::wav::load(path)?)
+    } else {
+        Ok(speech::media::decode(path)?)
+    }
 }
 
 fn main() -> ExitCode {
@@ -86,14 +100,12 @@ fn run(args: Args) -> anyhow::Result<bool> {
     let mut stdout = std::io::stdout().lock();
     for path in &args.wavs {
         let cpu_before = cpu_seconds();
-        let result = speech::wav::load(path)
-            .map_err(anyhow::Error::from)
-            .and_then(|samples| {
-                transcriber
-                    .transcribe(&samples)
-                    .with_context(|| path.display().to_string())
-                    .map(|t| (samples.len(), t))
-            });
+        let result = load(path).and_then(|samples| {
+            transcriber
+                .transcribe(&samples)
+                .with_context(|| path.display().to_string())
+                .map(|t| (samples.len(), t))
+        });
         match result {
             Ok((n, transcript)) => {
                 let cpu_s = cpu_seconds() - cpu_before;

@@ -1,4 +1,5 @@
-//! Replaying wav files as if they were being recorded: one chunk per chunk duration, silence between files.
+//! Replaying recordings as if they were being recorded: one chunk per chunk duration, silence between files.
+//! Wav files are read strictly ([`crate::wav`]); media files of any format through ffmpeg ([`crate::media`]).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -13,6 +14,8 @@ use crate::wav::{self, SAMPLE_RATE};
 /// file is padded with silence to a whole chunk.
 #[derive(Debug)]
 pub struct WavReplay {
+    /// `wav` or `media`, for [`AudioSource::describe`].
+    kind: &'static str,
     paths: Vec<PathBuf>,
     /// The whole timeline, files and silences, already joined.
     timeline: Vec<i16>,
@@ -27,16 +30,31 @@ pub struct WavReplay {
 impl WavReplay {
     /// Loads the files (16 kHz 16-bit PCM, see [`crate::wav`]) and builds the timeline.
     pub fn open(paths: &[PathBuf], options: &SourceOptions) -> Result<Self, SourceError> {
+        Self::build("wav", paths, options, |p| Ok(wav::load(p)?))
+    }
+
+    /// Decodes the sound of audio or video files of any format ffmpeg reads and builds the timeline.
+    pub fn open_media(paths: &[PathBuf], options: &SourceOptions) -> Result<Self, SourceError> {
+        Self::build("media", paths, options, |p| Ok(crate::media::decode(p)?))
+    }
+
+    fn build(
+        kind: &'static str,
+        paths: &[PathBuf],
+        options: &SourceOptions,
+        load: impl Fn(&std::path::Path) -> Result<Vec<i16>, SourceError>,
+    ) -> Result<Self, SourceError> {
         let chunk = options.chunk_samples;
         let gap = (options.gap_s * f64::from(SAMPLE_RATE)).round() as usize;
         let mut timeline = Vec::new();
         for path in paths {
-            let samples = wav::load(path)?;
+            let samples = load(path)?;
             timeline.extend_from_slice(&samples);
             let pad = (chunk - timeline.len() % chunk) % chunk;
             timeline.resize(timeline.len() + pad + gap, 0);
         }
         Ok(Self {
+            kind,
             paths: paths.to_vec(),
             timeline,
             position: 0,
@@ -85,7 +103,8 @@ impl AudioSource for WavReplay {
     fn describe(&self) -> String {
         let names: Vec<String> = self.paths.iter().map(|p| p.display().to_string()).collect();
         format!(
-            "wav:{} ({:.1} s{})",
+            "{}:{} ({:.1} s{})",
+            self.kind,
             names.join(","),
             self.duration_s(),
             if self.paced {
