@@ -274,6 +274,17 @@ impl TestDomain {
         panic!("blackboardd of {} did not come up within 10 s", self.name());
     }
 
+    /// A blackboard client of this domain called `name`, waiting up to 10 s for the daemon.
+    pub fn client(&self, name: &str) -> blackboard::Space {
+        blackboard::Space::builder(name)
+            .domain(self.domain.clone())
+            .wait_for_daemon(Some(Duration::from_secs(10)))
+            .open()
+            .unwrap_or_else(|e| {
+                panic!("{name}: cannot open the blackboard of {}: {e}", self.name())
+            })
+    }
+
     /// Shared-memory files of this domain in `/dev/shm`.
     pub fn shm_files(&self) -> Vec<String> {
         let prefix = self.domain.prefix();

@@ -81,11 +81,7 @@ fn watch(space: &Space, key: &str, window: Duration) -> (u64, Option<shared::Fra
 fn synthetic_frames_of_every_size_are_paced_and_stop_cleanly() {
     let td = TestDomain::new("camsynth");
     let mut daemon = td.start_daemon();
-    let space = Space::builder("test-reader")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .unwrap();
+    let space = td.client("test-reader");
     for (i, (size, w, h)) in [("16x16", 16u32, 16u32), ("1664x1664", 1664, 1664)]
         .into_iter()
         .enumerate()
@@ -141,6 +137,17 @@ fn fingerprints(space: &Space, key: &str, window: Duration) -> Vec<u64> {
     out
 }
 
+/// A photo of the model cache (`scripts/fetch-models`) by file name.
+fn sample_photo(name: &str) -> std::path::PathBuf {
+    let path = shared::paths::images_dir().join("skimage").join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: run scripts/fetch-models",
+        path.display()
+    );
+    path
+}
+
 #[test]
 fn a_held_folder_repeats_each_image_in_name_order() {
     let td = TestDomain::new("camhold");
@@ -148,12 +155,7 @@ fn a_held_folder_repeats_each_image_in_name_order() {
     std::fs::create_dir_all(&dir).unwrap();
     // Two photos of the model cache (`scripts/fetch-models`), as a.png and b.png.
     for (photo, name) in [("chelsea.png", "a.png"), ("coffee.png", "b.png")] {
-        let from = shared::paths::images_dir().join("skimage").join(photo);
-        assert!(
-            from.is_file(),
-            "{} is missing: run scripts/fetch-models",
-            from.display()
-        );
+        let from = sample_photo(photo);
         std::fs::copy(&from, dir.join(name)).unwrap();
     }
     let source = format!("folder:{}", dir.display());
@@ -170,11 +172,7 @@ fn a_held_folder_repeats_each_image_in_name_order() {
     assert_ne!(out.code, Some(0), "{out:?}");
 
     let mut daemon = td.start_daemon();
-    let space = Space::builder("test-reader")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .unwrap();
+    let space = td.client("test-reader");
     let mut camera = td.spawn_piped(
         "camera",
         &[
@@ -217,12 +215,7 @@ fn a_video_file_plays_in_real_time_once_and_a_bad_one_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     // Two photos of the model cache, one second each, as a 10 frames/s H.264 video made by ffmpeg.
     for (photo, name) in [("chelsea.png", "0.png"), ("coffee.png", "1.png")] {
-        let from = shared::paths::images_dir().join("skimage").join(photo);
-        assert!(
-            from.is_file(),
-            "{} is missing: run scripts/fetch-models",
-            from.display()
-        );
+        let from = sample_photo(photo);
         let status = std::process::Command::new("ffmpeg")
             .args(["-nostdin", "-loglevel", "error", "-i"])
             .arg(&from)
@@ -258,11 +251,7 @@ fn a_video_file_plays_in_real_time_once_and_a_bad_one_is_refused() {
     );
 
     let mut daemon = td.start_daemon();
-    let space = Space::builder("test-reader")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .unwrap();
+    let space = td.client("test-reader");
     let source = format!("video:{}", video.display());
     let started = Instant::now();
     let mut camera = td.spawn_piped(

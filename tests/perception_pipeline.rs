@@ -86,14 +86,6 @@ fn read_features(space: &Space, count: usize, timeout: Duration) -> Vec<Received
     got
 }
 
-fn open_space(td: &TestDomain) -> Space {
-    Space::builder("test-reader")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .unwrap()
-}
-
 /// `embed`'s feature of one image: the reference, computed by the same vision crate in another process.
 fn embed(td: &TestDomain, model: &str, image: &Path) -> Vec<f32> {
     let out = td
@@ -137,7 +129,7 @@ fn folder_camera_and_perception_give_the_embedding_of_each_frame() {
         .iter()
         .map(|n| embed(&td, "dinov2-s14", &scratch.0.join(n)))
         .collect();
-    let space = open_space(&td);
+    let space = td.client("test-reader");
     let got = read_features(&space, 4, Duration::from_secs(60));
 
     for (i, r) in got.iter().enumerate() {
@@ -180,7 +172,7 @@ fn perception_survives_the_camera_and_the_daemon_going_away() {
     let mut perception = td.spawn_piped("perception", &["--model", "efficientnet-lite0"]);
     let camera_args = ["--source", "synthetic", "--size", "320x240", "--fps", "15"];
     let mut camera = td.spawn_piped("camera", &camera_args);
-    let space = open_space(&td);
+    let space = td.client("test-reader");
     let first = read_features(&space, 2, Duration::from_secs(60));
     assert_eq!(first[0].values.len(), 1280);
     assert_eq!(first[0].model, "efficientnet-lite0");

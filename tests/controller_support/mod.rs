@@ -230,11 +230,7 @@ impl Drop for Scene {
 
 /// The test's own client of the blackboard, for reading entries.
 pub fn observer(td: &TestDomain) -> Space {
-    Space::builder("observer")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .expect("observer: open the blackboard")
+    td.client("observer")
 }
 
 /// A fresh directory for memory files.

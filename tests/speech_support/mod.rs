@@ -81,11 +81,7 @@ pub fn record(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 /// A client of the test's blackboard.
 pub fn observer(td: &TestDomain) -> Space {
-    Space::builder("observer")
-        .domain(td.domain().clone())
-        .wait_for_daemon(Some(Duration::from_secs(10)))
-        .open()
-        .expect("observer: open the blackboard")
+    td.client("observer")
 }
 
 /// Every `text` written within `within`, in order, or until `count` have been seen. Polls the entry's

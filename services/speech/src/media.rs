@@ -100,17 +100,26 @@ pub fn decode(path: &Path) -> Result<Vec<i16>, MediaError> {
 mod tests {
     use super::*;
 
+    /// Writes `path` from ffmpeg's generator `lavfi` with the output options `options`.
+    fn generate(lavfi: &str, options: &[&str], path: &Path) {
+        let status = Command::new(FFMPEG)
+            .args(["-nostdin", "-loglevel", "error", "-f", "lavfi", "-i", lavfi])
+            .args(options)
+            .arg("-y")
+            .arg(path)
+            .status()
+            .expect("ffmpeg runs (scripts/setup installs it)");
+        assert!(status.success(), "ffmpeg made no {}", path.display());
+    }
+
     /// A 1 s 440 Hz tone at 44.1 kHz stereo in `name` (its container and codec from the extension).
     fn tone(dir: &Path, name: &str) -> PathBuf {
         let path = dir.join(name);
-        let status = Command::new(FFMPEG)
-            .args(["-nostdin", "-loglevel", "error", "-f", "lavfi", "-i"])
-            .arg("sine=frequency=440:sample_rate=44100:duration=1")
-            .args(["-ac", "2", "-y"])
-            .arg(&path)
-            .status()
-            .expect("ffmpeg runs (scripts/setup installs it)");
-        assert!(status.success(), "ffmpeg made no {name}");
+        generate(
+            "sine=frequency=440:sample_rate=44100:duration=1",
+            &["-ac", "2"],
+            &path,
+        );
         path
     }
 
@@ -139,14 +148,7 @@ mod tests {
         assert!(e.contains("junk.mp3") && e.contains("cannot decode"), "{e}");
         // A video without sound.
         let video = dir.path().join("silent.mkv");
-        let status = Command::new(FFMPEG)
-            .args(["-nostdin", "-loglevel", "error", "-f", "lavfi", "-i"])
-            .arg("color=c=blue:s=32x24:d=1")
-            .args(["-c:v", "ffv1", "-y"])
-            .arg(&video)
-            .status()
-            .unwrap();
-        assert!(status.success());
+        generate("color=c=blue:s=32x24:d=1", &["-c:v", "ffv1"], &video);
         let e = decode(&video).unwrap_err().to_string();
         assert!(e.contains("silent.mkv"), "{e}");
     }

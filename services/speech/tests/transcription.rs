@@ -48,20 +48,7 @@ fn replayed_commands_are_segmented_and_transcribed() {
         ..SourceOptions::default()
     };
     let mut src = source::open(&SourceSpec::Wav(paths), &options).unwrap();
-    let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
-    let mut utterances = Vec::new();
-    while let Some(chunk) = src.next_chunk().unwrap() {
-        utterances.extend(seg.push(&chunk));
-    }
-    assert_eq!(utterances.len(), 3, "one utterance per file");
-    let mut t = transcriber();
-    for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
-        let got = t
-            .transcribe(&u.samples)
-            .unwrap()
-            .expect("speech must give text");
-        assert_eq!(normalize(&got.text), normalize(text), "{name}: {got:?}");
-    }
+    segments_into_the_commands(src.as_mut(), "file");
 }
 
 #[test]
@@ -91,12 +78,17 @@ fn the_sound_of_a_video_is_segmented_and_transcribed() {
     };
     let mut src = source::open(&SourceSpec::Media(videos), &options).unwrap();
     assert!(src.describe().starts_with("media:"), "{}", src.describe());
+    segments_into_the_commands(src.as_mut(), "video");
+}
+
+/// Segments the whole of `src` and checks it gives the spoken commands, one utterance per `each`, in order.
+fn segments_into_the_commands(src: &mut dyn source::AudioSource, each: &str) {
     let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
     let mut utterances = Vec::new();
     while let Some(chunk) = src.next_chunk().unwrap() {
         utterances.extend(seg.push(&chunk));
     }
-    assert_eq!(utterances.len(), 3, "one utterance per video");
+    assert_eq!(utterances.len(), 3, "one utterance per {each}");
     let mut t = transcriber();
     for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
         let got = t
