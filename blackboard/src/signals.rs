@@ -45,13 +45,23 @@ pub(crate) fn run_waitset<F>(
 where
     F: FnMut(WaitSetAttachmentId<ipc::Service>) -> CallbackProgression,
 {
+    // `wait_and_process` goes on waiting after each callback. A request that a wait *inside* the callback saw
+    // (iceoryx2 then forgets the signal) must end it too, or an idle agent would wait on forever after SIGTERM.
+    let mut on_event = |id| match on_event(id) {
+        CallbackProgression::Continue if termination_requested() => CallbackProgression::Stop,
+        progression => progression,
+    };
     loop {
+        if termination_requested() {
+            return Ok(WaitSetRunResult::TerminationRequest);
+        }
         match waitset.wait_and_process(&mut on_event)? {
             WaitSetRunResult::Interrupt if !termination_requested() => continue,
             WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
                 note_termination();
                 return Ok(WaitSetRunResult::TerminationRequest);
             }
+            _ if termination_requested() => return Ok(WaitSetRunResult::TerminationRequest),
             other => return Ok(other),
         }
     }
