@@ -88,12 +88,14 @@ impl FeatureSource {
             if self.known.contains_key(path) || self.unreadable.contains_key(path) {
                 continue;
             }
-            match self.read_cached(path) {
+            // The key reads and hashes the whole file: once per image, for the lookup and the write after a miss.
+            let key = self.key(path);
+            match key.as_deref().and_then(|k| self.read_file(k)) {
                 Some(feature) => {
                     self.cached += 1;
                     self.known.insert(path.to_owned(), feature);
                 }
-                None => missing.push(path),
+                None => missing.push((path, key)),
             }
         }
         if missing.is_empty() {
@@ -108,8 +110,8 @@ impl FeatureSource {
             .progress_chars("=> "),
         );
         bar.set_message(format!("{} {}", self.spec.name, self.spec.feature));
-        for path in missing {
-            self.compute(path)?;
+        for (path, key) in missing {
+            self.compute(path, key.as_deref())?;
             bar.inc(1);
         }
         bar.finish_and_clear();
@@ -164,7 +166,8 @@ impl FeatureSource {
         list
     }
 
-    fn compute(&mut self, path: &Path) -> Result<()> {
+    /// Embeds `path` and caches its feature under `key` (none: the file could not be read for its key).
+    fn compute(&mut self, path: &Path, key: Option<&str>) -> Result<()> {
         let image = match RgbImage::open(path) {
             Ok(image) => image,
             Err(e) => return self.skip(path, e),
@@ -177,7 +180,7 @@ impl FeatureSource {
             Err(e @ VisionError::InvalidFrame(_)) => return self.skip(path, e),
             Err(e) => return Err(e).with_context(|| format!("embedding {}", path.display())),
         };
-        if let Err(e) = self.write_cached(path, &feature) {
+        if let Some(Err(e)) = key.map(|k| self.write_file(k, &feature)) {
             tracing::warn!(path = %path.display(), error = %e, "cannot cache feature; continuing without");
         }
         self.computed += 1;
@@ -209,20 +212,9 @@ impl FeatureSource {
         self.dir.join(format!("{:016x}.f32", fnv1a(key.as_bytes())))
     }
 
-    fn read_cached(&self, path: &Path) -> Option<Vec<f32>> {
-        self.read_file(&self.key(path)?)
-    }
-
     fn read_file(&self, key: &str) -> Option<Vec<f32>> {
         let bytes = std::fs::read(self.cache_file(key)).ok()?;
         decode(&bytes, key, self.spec.dim)
-    }
-
-    fn write_cached(&self, path: &Path, feature: &[f32]) -> Result<()> {
-        match self.key(path) {
-            Some(key) => self.write_file(&key, feature),
-            None => Ok(()),
-        }
     }
 
     fn write_file(&self, key: &str, feature: &[f32]) -> Result<()> {
