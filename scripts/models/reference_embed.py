@@ -17,6 +17,11 @@ Usage:
     --optimization  onnxruntime graph optimisation: `disable` (default) or `all`. Float graphs give the same
               numbers either way (within 1e-5); a quantised graph does not (`all` fuses its dynamic quantisation
               into other kernels), so compare one with the optimisation the Rust side runs (`all`).
+    --openvino  run through the OpenVINO execution provider plugin at this path (libonnxruntime_providers_
+              openvino_plugin.so) with the vision crate's settings, instead of onnxruntime's CPU kernels
+    --precision with --openvino: `bf16` (default) or `f32`
+    --fixed-batch  specialise a symbolic batch dimension of the input to the input's batch size, as the vision
+              crate does (OpenVINO compiles a static graph then, whose bf16 rounding differs from a dynamic one's)
 
 Prints one line to stdout: "<output name> <shape, comma-separated> <out path>". By default the graph runs with
 all of onnxruntime's graph optimisations disabled, so the numbers are the plain float32 reference. Exits 1 with a
@@ -69,6 +74,9 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--optimization", choices=["disable", "all"], default="disable")
+    ap.add_argument("--openvino")
+    ap.add_argument("--precision", choices=["bf16", "f32"], default="bf16")
+    ap.add_argument("--fixed-batch", action="store_true")
     args = ap.parse_args()
 
     import onnxruntime as ort
@@ -84,8 +92,33 @@ def main() -> None:
     )
     opts.intra_op_num_threads = max(1, args.threads)
     opts.inter_op_num_threads = 1
+    if args.fixed_batch:
+        try:
+            probe = ort.InferenceSession(args.model, providers=["CPUExecutionProvider"])
+        except Exception as e:
+            fail(f"cannot load model {args.model}: {e}")
+        for i in probe.get_inputs():
+            if i.shape and isinstance(i.shape[0], str):
+                opts.add_free_dimension_override_by_name(i.shape[0], int(x.shape[0]))
+        del probe
+    providers = ["CPUExecutionProvider"]
+    if args.openvino:
+        import json
+
+        if not os.path.isfile(args.openvino):
+            fail(f"OpenVINO plugin {args.openvino} not found (run scripts/fetch-models --only openvino-ep)")
+        ort.register_execution_provider_library("openvino", args.openvino)
+        devices = [d for d in ort.get_ep_devices()
+                   if d.ep_name == "OpenVINOExecutionProvider" and d.ep_metadata.get("ov_device") == "CPU"]
+        if not devices:
+            fail("the OpenVINO plugin offers no CPU device")
+        # The vision crate's settings (services/vision/src/graph.rs, openvino_options).
+        cpu = {"INFERENCE_PRECISION_HINT": args.precision, "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": "1",
+               "INFERENCE_NUM_THREADS": str(max(1, args.threads)), "ENABLE_CPU_PINNING": "NO"}
+        opts.add_provider_for_devices(devices[:1], {"load_config": json.dumps({"CPU": cpu})})
+        providers = None
     try:
-        sess = ort.InferenceSession(args.model, opts, providers=["CPUExecutionProvider"])
+        sess = ort.InferenceSession(args.model, opts, providers=providers)
     except Exception as e:  # onnxruntime raises its own exception types for unreadable models
         fail(f"cannot load model {args.model}: {e}")
     inputs = [i.name for i in sess.get_inputs()]

@@ -21,8 +21,8 @@ use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, Optimizati
 #[derive(Parser, Debug)]
 #[command(name = "embed", version)]
 struct Args {
-    /// Model to use: a built-in (`dinov2-s14`, `dinov2-s14-int8`, `efficientnet-lite0`,
-    /// `efficientnet-lite0-int8`) or one defined in --model-config.
+    /// Model to use: a built-in (`dinov2-s14`, `dinov2-s14-int8`, `dinov2-s14-bf16`, `efficientnet-lite0`,
+    /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`) or one defined in --model-config.
     /// Default: dinov2-s14, or the only model of --model-config.
     #[arg(long)]
     model: Option<String>,

@@ -60,3 +60,36 @@ fn an_unknown_model_is_an_error_naming_the_known_ones() {
     );
     assert!(out.stdout.is_empty());
 }
+
+/// A model that runs on OpenVINO without its plugin, or with a file that is not one, fails with a message that
+/// says what is missing and how to get it, never a panic.
+#[test]
+fn a_missing_or_broken_openvino_plugin_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+    let junk = dir
+        .path()
+        .join("libonnxruntime_providers_openvino_plugin.so");
+    std::fs::write(&junk, b"not a shared library").unwrap_or_else(|e| panic!("{e}"));
+    let coffee = photo("coffee.png");
+    for (plugin, says) in [
+        (dir.path().join("absent.so"), "not found"),
+        (junk, "cannot use the OpenVINO execution provider"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_embed"))
+            .args(["--model", "efficientnet-lite0-bf16"])
+            .arg(&coffee)
+            .env("WHATISTHIS_OPENVINO_EP", &plugin)
+            .output()
+            .unwrap_or_else(|e| panic!("running embed: {e}"));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+        assert!(
+            stderr.contains(says)
+                && stderr.contains(&*plugin.to_string_lossy())
+                && stderr.contains("fetch-models --only openvino-ep"),
+            "{stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(out.stdout.is_empty());
+    }
+}

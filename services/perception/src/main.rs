@@ -15,8 +15,8 @@ use vision::{FeatureSelect, RgbFrame, RgbImage};
 #[derive(Parser, Debug)]
 #[command(name = "perception", version)]
 struct Args {
-    /// Vision model: `dinov2-s14` (default), `dinov2-s14-int8`, `efficientnet-lite0`, `efficientnet-lite0-int8`,
-    /// or one defined in --model-config.
+    /// Vision model: `dinov2-s14` (default), `dinov2-s14-int8`, `dinov2-s14-bf16`, `efficientnet-lite0`,
+    /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`, or one defined in --model-config.
     #[arg(long, default_value = vision::DEFAULT_MODEL)]
     model: String,
     /// Which part of the output becomes the feature: `cls`, `mean-patch` or `token:N` (default: the model's).

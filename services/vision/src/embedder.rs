@@ -9,7 +9,7 @@ use crate::error::{Result, VisionError};
 pub use crate::graph::select_features;
 use crate::graph::{build_session, check_model_file, check_signature};
 use crate::preprocess::Preprocessor;
-use crate::spec::ModelSpec;
+use crate::spec::{Execution, ModelSpec};
 
 /// ONNX Runtime's graph optimisation levels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -150,7 +150,14 @@ impl Embedder {
                       batch_override: Option<(&str, usize)>,
                       file: &Path,
                       save_to: Option<&Path>| {
-            let mut builder = build_session(&environment, options).map_err(&model_error)?;
+            // The probe load only reads the signature: ONNX Runtime's CPU side does that without compiling.
+            let execution = if options.optimization == Optimization::Disable {
+                Execution::Cpu
+            } else {
+                spec.execution
+            };
+            let mut builder =
+                build_session(&environment, options, execution).map_err(&model_error)?;
             if let Some((symbol, n)) = batch_override {
                 builder = builder
                     .with_dimension_override(symbol, n as i64)
@@ -165,8 +172,9 @@ impl Embedder {
                 .commit_from_file(file)
                 .map_err(|e| model_error(e.to_string()))
         };
+        // OpenVINO compiles the graph itself; ONNX Runtime's rewritten graph is not what it runs.
         let cached = match (&options.graph_cache, options.optimization) {
-            (Some(dir), Optimization::All) => {
+            (Some(dir), Optimization::All) if !spec.execution.is_openvino() => {
                 let library = options
                     .runtime_library
                     .clone()
@@ -257,6 +265,7 @@ impl Embedder {
             path = %path.display(),
             dim = embedder.spec.dim,
             feature = %embedder.spec.feature,
+            execution = %embedder.spec.execution,
             threads = options.threads,
             "loaded vision model"
         );

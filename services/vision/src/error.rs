@@ -25,6 +25,24 @@ pub enum VisionError {
         /// What ONNX Runtime or the loader said.
         message: String,
     },
+    /// A model asks for the OpenVINO execution provider and its plugin is not where we look for it.
+    #[error(
+        "OpenVINO execution provider not found at {path} — run `{FETCH_SCRIPT} --only openvino-ep`, point \
+         WHATISTHIS_OPENVINO_EP at libonnxruntime_providers_openvino_plugin.so, or use a model with \
+         execution = \"cpu\""
+    )]
+    AcceleratorMissing {
+        /// Where we looked.
+        path: PathBuf,
+    },
+    /// The OpenVINO plugin exists but could not be registered or offers no CPU device.
+    #[error("cannot use the OpenVINO execution provider {path}: {message} — re-run `{FETCH_SCRIPT} --only openvino-ep`, or use a model with execution = \"cpu\"")]
+    AcceleratorLoad {
+        /// The plugin file.
+        path: PathBuf,
+        /// What ONNX Runtime or the plugin said.
+        message: String,
+    },
     /// The model file does not exist.
     #[error("model `{model}`: file {path} not found — run `{FETCH_SCRIPT}`, or fix `path` in the model config")]
     ModelMissing {

@@ -9,7 +9,7 @@ use ort::value::{TensorElementType, ValueType};
 
 use crate::embedder::{EmbedderOptions, Optimization};
 use crate::error::{Result, VisionError};
-use crate::spec::{FeatureSelect, ModelSpec};
+use crate::spec::{Execution, FeatureSelect, ModelSpec};
 pub(crate) fn check_model_file(spec: &ModelSpec, path: &Path) -> Result<()> {
     match std::fs::metadata(path) {
         Ok(meta) if meta.is_file() && meta.len() > 0 => Ok(()),
@@ -30,10 +30,14 @@ pub(crate) fn check_model_file(spec: &ModelSpec, path: &Path) -> Result<()> {
     }
 }
 
+/// ONNX Runtime's own CPU execution provider, as its device reports it.
+const CPU_EP: &str = "CPUExecutionProvider";
+
 pub(crate) fn build_session(
     environment: &ort::environment::Environment,
     options: &EmbedderOptions,
-) -> std::result::Result<ort::session::builder::SessionBuilder, String> {
+    execution: Execution,
+) -> Result<ort::session::builder::SessionBuilder, String> {
     let level = match options.optimization {
         Optimization::Disable => GraphOptimizationLevel::Disable,
         Optimization::Basic => GraphOptimizationLevel::Level1,
@@ -51,9 +55,49 @@ pub(crate) fn build_session(
     let builder = builder
         .with_memory_pattern(options.memory_pattern)
         .map_err(text)?;
-    builder
+    let builder = builder
         .with_intra_op_spinning(options.spinning)
+        .map_err(text)?;
+    if !execution.is_openvino() {
+        // `ort` lets ONNX Runtime pick a device by policy unless one is named; once this process has registered
+        // the OpenVINO plugin, that pick is OpenVINO's CPU device (in bf16), so name ONNX Runtime's own CPU.
+        return match environment
+            .devices()
+            .find(|d| d.ep().is_ok_and(|ep| ep == CPU_EP))
+        {
+            Some(cpu) => builder.with_devices([cpu], None).map_err(text),
+            None => Ok(builder),
+        };
+    }
+    let device = crate::runtime::openvino_device(environment).map_err(|e| e.to_string())?;
+    builder
+        .with_devices([device], Some(&openvino_options(options, execution)))
         .map_err(text)
+}
+
+/// OpenVINO's CPU settings for one model call at a time on a machine shared with other agents: lowest latency
+/// of a single request, `threads` threads, and no pinning of them to cores (pinned threads would fight the other
+/// agents' for the same cores instead of moving to an idle one). With a graph cache, OpenVINO keeps its compiled
+/// model there: a restarted agent then loads DINOv2 in about 0.6 s instead of 3 s.
+fn openvino_options(options: &EmbedderOptions, execution: Execution) -> Vec<(String, String)> {
+    let precision = match execution {
+        Execution::OpenvinoF32 => "f32",
+        _ => "bf16",
+    };
+    let mut cpu = serde_json::json!({
+        "INFERENCE_PRECISION_HINT": precision,
+        "PERFORMANCE_HINT": "LATENCY",
+        "NUM_STREAMS": "1",
+        "INFERENCE_NUM_THREADS": options.threads.max(1).to_string(),
+        "ENABLE_CPU_PINNING": "NO",
+    });
+    if let Some(dir) = &options.graph_cache {
+        cpu["CACHE_DIR"] = dir.join("openvino").to_string_lossy().into_owned().into();
+    }
+    vec![(
+        format!("{}.load_config", crate::runtime::OPENVINO_EP),
+        serde_json::json!({ "CPU": cpu }).to_string(),
+    )]
 }
 
 /// The batch dimension of a graph's image input.

@@ -38,4 +38,4 @@ pub use embedder::{Embedder, EmbedderOptions, Optimization, RgbFrame, RgbImage};
 pub use error::{Result, VisionError, FETCH_SCRIPT};
 pub use preprocess::{Preprocessor, SourceWindow};
 pub use registry::ModelRegistry;
-pub use spec::{FeatureSelect, ModelSpec, ResizeFilter, ResizePolicy, DEFAULT_MODEL};
+pub use spec::{Execution, FeatureSelect, ModelSpec, ResizeFilter, ResizePolicy, DEFAULT_MODEL};

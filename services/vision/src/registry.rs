@@ -34,8 +34,10 @@ impl ModelRegistry {
             specs: vec![
                 ModelSpec::dinov2_s14(),
                 ModelSpec::dinov2_s14_int8(),
+                ModelSpec::dinov2_s14_bf16(),
                 ModelSpec::efficientnet_lite0(),
                 ModelSpec::efficientnet_lite0_int8(),
+                ModelSpec::efficientnet_lite0_bf16(),
             ],
         }
     }
@@ -112,7 +114,7 @@ mod tests {
     use std::path::PathBuf;
 
     use super::*;
-    use crate::spec::{FeatureSelect, ResizeFilter, DEFAULT_MODEL};
+    use crate::spec::{Execution, FeatureSelect, ResizeFilter, DEFAULT_MODEL};
 
     #[test]
     fn builtins_are_valid() {
@@ -149,6 +151,7 @@ mod tests {
                 std = [0.5, 0.5, 0.5]
                 output = "features"
                 dim = 1280
+                execution = "openvino-bf16"
                 "#,
             )
             .unwrap();
@@ -165,7 +168,9 @@ mod tests {
             lite.resolved_path(),
             shared::paths::models_dir().join("elsewhere.onnx")
         );
-        assert_eq!(registry.names().len(), 5);
+        assert_eq!(dino.execution, Execution::Cpu);
+        assert_eq!(lite.execution, Execution::OpenvinoBf16);
+        assert_eq!(registry.names().len(), 7);
     }
 
     #[test]

@@ -45,6 +45,38 @@ pub enum ResizeFilter {
     Lanczos3,
 }
 
+/// Which engine runs the model's operators.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Execution {
+    /// ONNX Runtime's own CPU kernels, in the model file's precision.
+    #[default]
+    Cpu,
+    /// OpenVINO's CPU plugin through ONNX Runtime's OpenVINO execution provider, computing in bfloat16 where the
+    /// CPU has bf16 instructions (AMX, AVX-512 BF16), in float32 elsewhere. Same file and outputs; the features
+    /// differ from float32 by rounding only (cosine ≥ 0.999 on the sample photos), at a fraction of the time.
+    OpenvinoBf16,
+    /// OpenVINO's CPU plugin in float32.
+    OpenvinoF32,
+}
+
+impl Execution {
+    /// Whether the OpenVINO execution provider runs the model.
+    pub fn is_openvino(self) -> bool {
+        !matches!(self, Execution::Cpu)
+    }
+}
+
+impl fmt::Display for Execution {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Execution::Cpu => "cpu",
+            Execution::OpenvinoBf16 => "openvino-bf16",
+            Execution::OpenvinoF32 => "openvino-f32",
+        })
+    }
+}
+
 /// Which part of the selected output tensor becomes the feature vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 #[serde(try_from = "String")]
@@ -132,6 +164,7 @@ fn default_scale() -> f32 {
 /// output = "cls"
 /// feature = "cls"                         # default; or "mean-patch", "token:N" (with tokens_output)
 /// dim = 384
+/// execution = "cpu"                       # default; or "openvino-bf16", "openvino-f32"
 /// ```
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -173,6 +206,9 @@ pub struct ModelSpec {
     pub feature: FeatureSelect,
     /// Length of the feature vector; a model whose output differs is refused at load.
     pub dim: usize,
+    /// Which engine runs it.
+    #[serde(default)]
+    pub execution: Execution,
 }
 
 impl ModelSpec {
@@ -193,6 +229,7 @@ impl ModelSpec {
             tokens_output: Some("tokens".to_owned()),
             feature: FeatureSelect::Cls,
             dim: 384,
+            execution: Execution::Cpu,
         }
     }
 
@@ -203,6 +240,15 @@ impl ModelSpec {
         ModelSpec {
             name: "dinov2-s14-int8".to_owned(),
             path: PathBuf::from("dinov2-s14-int8.onnx"),
+            ..Self::dinov2_s14()
+        }
+    }
+
+    /// The DINOv2 ViT-S/14 file of [`Self::dinov2_s14`] run by OpenVINO in bfloat16 ([`Execution::OpenvinoBf16`]).
+    pub fn dinov2_s14_bf16() -> Self {
+        ModelSpec {
+            name: "dinov2-s14-bf16".to_owned(),
+            execution: Execution::OpenvinoBf16,
             ..Self::dinov2_s14()
         }
     }
@@ -224,6 +270,7 @@ impl ModelSpec {
             tokens_output: None,
             feature: FeatureSelect::Cls,
             dim: 1280,
+            execution: Execution::Cpu,
         }
     }
 
@@ -234,6 +281,15 @@ impl ModelSpec {
         ModelSpec {
             name: "efficientnet-lite0-int8".to_owned(),
             path: PathBuf::from("efficientnet-lite0-int8.onnx"),
+            ..Self::efficientnet_lite0()
+        }
+    }
+
+    /// The EfficientNet-Lite0 file of [`Self::efficientnet_lite0`] run by OpenVINO in bfloat16.
+    pub fn efficientnet_lite0_bf16() -> Self {
+        ModelSpec {
+            name: "efficientnet-lite0-bf16".to_owned(),
+            execution: Execution::OpenvinoBf16,
             ..Self::efficientnet_lite0()
         }
     }

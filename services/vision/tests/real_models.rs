@@ -5,15 +5,17 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use vision::{
-    Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, ModelSpec, RgbFrame, RgbImage,
-    VisionError, FETCH_SCRIPT,
+    Embedder, EmbedderOptions, Execution, FeatureSelect, ModelRegistry, ModelSpec, RgbFrame,
+    RgbImage, VisionError, FETCH_SCRIPT,
 };
 
-const MODELS: [&str; 4] = [
+const MODELS: [&str; 6] = [
     "dinov2-s14",
     "dinov2-s14-int8",
+    "dinov2-s14-bf16",
     "efficientnet-lite0",
     "efficientnet-lite0-int8",
+    "efficientnet-lite0-bf16",
 ];
 
 fn require(path: PathBuf) -> PathBuf {
@@ -63,13 +65,15 @@ fn read_f32(path: &Path) -> Vec<f32> {
 }
 
 /// Python onnxruntime's output `output` of `model` for the raw NCHW tensor `input` (batch 1), with graph
-/// optimisation `optimization` (`disable` or `all`).
+/// optimisation `optimization` (`disable` or `all`); through the OpenVINO plugin with the crate's settings when
+/// `execution` says so.
 fn python_reference(
     model: &Path,
     output: &str,
     input: &[f32],
     size: u32,
     optimization: &str,
+    execution: Execution,
 ) -> Vec<f32> {
     let python = require(shared::paths::cache_dir().join("venv/bin/python"));
     let script = repo_root().join("scripts/models/reference_embed.py");
@@ -81,8 +85,25 @@ fn python_reference(
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
     let (in_path, out_path) = (dir.path().join("in.f32"), dir.path().join("out.f32"));
     write_f32(&in_path, input);
-    let result = Command::new(&python)
-        .arg(&script)
+    let mut command = Command::new(&python);
+    command.arg(&script);
+    if execution.is_openvino() {
+        let plugin = require(vision::runtime::default_openvino_plugin());
+        let precision = if execution == Execution::OpenvinoF32 {
+            "f32"
+        } else {
+            "bf16"
+        };
+        let threads = EmbedderOptions::default().threads.to_string();
+        command.arg("--openvino").arg(plugin).args([
+            "--precision",
+            precision,
+            "--threads",
+            &threads,
+            "--fixed-batch",
+        ]);
+    }
+    let result = command
         .arg("--model")
         .arg(model)
         .args(["--output", output, "--shape", &format!("1,3,{size},{size}")])
@@ -124,9 +145,18 @@ fn cosine(a: &[f32], b: &[f32]) -> f64 {
 /// unoptimised graph; a quantised one with the graph optimised as the Rust side runs it, because fusing its
 /// dynamic quantisation changes the rounding (by up to 0.2 on a feature of magnitude 6, in Python alone).
 fn matches_python(model: &str, feature: FeatureSelect, optimization: &str) {
+    matches_python_with(model, feature, optimization, &EmbedderOptions::default());
+}
+
+fn matches_python_with(
+    model: &str,
+    feature: FeatureSelect,
+    optimization: &str,
+    options: &EmbedderOptions,
+) {
     let spec = spec(model).with_feature(feature);
     let output = spec.selected_output().to_owned();
-    let mut embedder = load(spec);
+    let mut embedder = load_with(spec, options);
     let image = photo("chelsea.png");
     let mut input = vec![0.0; embedder.input_len()];
     embedder
@@ -143,6 +173,7 @@ fn matches_python(model: &str, feature: FeatureSelect, optimization: &str) {
         &input,
         embedder.spec().input_size,
         optimization,
+        embedder.spec().execution,
     );
     let dim = embedder.dim();
     let python = match feature {
@@ -188,7 +219,18 @@ fn dinov2_mean_patch_matches_python_onnxruntime() {
 
 #[test]
 fn efficientnet_lite0_matches_python_onnxruntime() {
-    matches_python("efficientnet-lite0", FeatureSelect::Cls, "disable");
+    // Without the saved optimised graph: that one holds ONNX Runtime's own fused CPU operators, which OpenVINO
+    // declines, so it would hide the wrong choice.
+    let options = EmbedderOptions {
+        graph_cache: None,
+        ..EmbedderOptions::default()
+    };
+    matches_python_with(
+        "efficientnet-lite0",
+        FeatureSelect::Cls,
+        "disable",
+        &options,
+    );
 }
 
 #[test]
@@ -202,18 +244,60 @@ fn efficientnet_lite0_int8_matches_python_onnxruntime() {
 }
 
 #[test]
+fn dinov2_bf16_matches_python_onnxruntime_with_openvino() {
+    matches_python("dinov2-s14-bf16", FeatureSelect::Cls, "all");
+}
+
+#[test]
+fn efficientnet_lite0_bf16_matches_python_onnxruntime_with_openvino() {
+    matches_python("efficientnet-lite0-bf16", FeatureSelect::Cls, "all");
+}
+
+/// `ort` lets ONNX Runtime choose a device by policy unless a session names one, and once the OpenVINO plugin is
+/// registered that choice was OpenVINO (in bf16) for every later "cpu" model of the process: its features then
+/// differed from the reference by 0.09. A cpu model loaded after an OpenVINO one must still match exactly.
+#[test]
+fn a_cpu_model_loaded_after_an_openvino_one_still_runs_on_onnx_runtime_cpu() {
+    let image = photo("coffee.png");
+    let mut openvino = load(spec("efficientnet-lite0-bf16"));
+    openvino
+        .embed_rgb(&image.data, image.width, image.height)
+        .unwrap_or_else(|e| panic!("{e}"));
+    // Without the saved optimised graph: that one holds ONNX Runtime's own fused CPU operators, which OpenVINO
+    // declines, so it would hide the wrong choice.
+    let options = EmbedderOptions {
+        graph_cache: None,
+        ..EmbedderOptions::default()
+    };
+    matches_python_with(
+        "efficientnet-lite0",
+        FeatureSelect::Cls,
+        "disable",
+        &options,
+    );
+}
+
+#[test]
 fn dinov2_int8_features_stay_close_to_fp32() {
-    int8_features_stay_close_to_fp32("dinov2-s14", "dinov2-s14-int8", 0.98);
+    variant_features_stay_close_to_fp32("dinov2-s14", "dinov2-s14-int8", 0.98);
 }
 
 #[test]
 fn efficientnet_lite0_int8_features_stay_close_to_fp32() {
-    int8_features_stay_close_to_fp32("efficientnet-lite0", "efficientnet-lite0-int8", 0.95);
+    variant_features_stay_close_to_fp32("efficientnet-lite0", "efficientnet-lite0-int8", 0.95);
 }
 
-/// The int8 variant's features stay close to the fp32 model's on every sample photo (the quantisation's cost;
-/// what it costs in recognition is the evaluation tool's question).
-fn int8_features_stay_close_to_fp32(fp32_model: &str, int8_model: &str, bound: f64) {
+/// bfloat16 keeps 8 bits of mantissa; through a whole network that must stay a rounding error, far below
+/// int8's (measured: DINOv2 ≥ 0.9999, EfficientNet-Lite0 ≥ 0.9988; int8 0.98 and 0.94).
+#[test]
+fn bf16_features_stay_close_to_fp32() {
+    variant_features_stay_close_to_fp32("dinov2-s14", "dinov2-s14-bf16", 0.999);
+    variant_features_stay_close_to_fp32("efficientnet-lite0", "efficientnet-lite0-bf16", 0.995);
+}
+
+/// A variant's features (int8 file, bf16 execution) stay close to the fp32 model's on every sample photo (the
+/// cost of its rounding; what it costs in recognition is the evaluation tool's question).
+fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bound: f64) {
     let names = [
         "astronaut.png",
         "chelsea.png",
@@ -223,25 +307,25 @@ fn int8_features_stay_close_to_fp32(fp32_model: &str, int8_model: &str, bound: f
         "rocket.jpg",
     ];
     let mut fp32 = load(spec(fp32_model));
-    let mut int8 = load(spec(int8_model));
+    let mut variant = load(spec(variant_model));
     let mut lowest = (f64::MAX, "");
     for name in names {
         let p = photo(name);
         let a = fp32
             .embed_rgb(&p.data, p.width, p.height)
             .unwrap_or_else(|e| panic!("{e}"));
-        let b = int8
+        let b = variant
             .embed_rgb(&p.data, p.width, p.height)
             .unwrap_or_else(|e| panic!("{e}"));
         let c = cosine(&a, &b);
-        eprintln!("cos({fp32_model}, {int8_model}) of {name} = {c:.4}");
+        eprintln!("cos({fp32_model}, {variant_model}) of {name} = {c:.4}");
         if c < lowest.0 {
             lowest = (c, name);
         }
     }
     assert!(
         lowest.0 >= bound,
-        "{int8_model} features of {} have cosine {:.4} < {bound} to {fp32_model}",
+        "{variant_model} features of {} have cosine {:.4} < {bound} to {fp32_model}",
         lowest.1,
         lowest.0
     );
