@@ -89,7 +89,10 @@ fn a_missing_or_broken_openvino_plugin_is_a_clear_error() {
                 && stderr.contains("fetch-models --only openvino-ep"),
             "{stderr}"
         );
-        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(
+            !stderr.contains("panicked") && !stderr.contains("corrupt"),
+            "{stderr}"
+        );
         assert!(out.stdout.is_empty());
     }
 }

@@ -141,6 +141,10 @@ impl Embedder {
         let path = spec.resolved_path();
         check_model_file(&spec, &path)?;
         let environment = crate::runtime::environment(options.runtime_library.as_deref())?;
+        if spec.execution.is_openvino() {
+            // Its own error (plugin missing or unusable), not one blaming the model file.
+            crate::runtime::openvino_device(&environment)?;
+        }
         let model_error = |message: String| VisionError::ModelLoad {
             model: spec.name.clone(),
             path: path.clone(),
@@ -195,7 +199,20 @@ impl Embedder {
                 let optimising =
                     |options: &EmbedderOptions, batch_override: Option<(&str, usize)>| {
                         let Some(target) = cached.as_deref() else {
-                            return commit(options, batch_override, &path, None);
+                            let result = commit(options, batch_override, &path, None);
+                            // OpenVINO fails the load when it cannot keep its compiled model (a read-only or
+                            // full cache); the model itself runs without that.
+                            if let (Err(e), true, Some(_)) =
+                                (&result, spec.execution.is_openvino(), &options.graph_cache)
+                            {
+                                tracing::warn!(error = %e, "loading with OpenVINO's model cache failed; loading without it");
+                                let without = EmbedderOptions {
+                                    graph_cache: None,
+                                    ..options.clone()
+                                };
+                                return commit(&without, batch_override, &path, None);
+                            }
+                            return result;
                         };
                         let saving = target
                             .parent()

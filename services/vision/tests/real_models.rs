@@ -538,3 +538,26 @@ fn the_saved_optimised_graph_gives_the_same_features_and_a_corrupt_one_is_replac
         "saved again"
     );
 }
+
+/// OpenVINO keeps its compiled model in the graph cache and fails the whole load when it cannot write there; the
+/// embedder then loads without that cache, with the same features.
+#[test]
+fn an_openvino_model_loads_when_its_model_cache_cannot_be_written() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
+    let not_a_dir = dir.path().join("file");
+    std::fs::write(&not_a_dir, b"x").unwrap_or_else(|e| panic!("{e}"));
+    let image = photo("coffee.png");
+    let mut usual = load(spec("efficientnet-lite0-bf16"));
+    let mut uncached = load_with(
+        spec("efficientnet-lite0-bf16"),
+        &EmbedderOptions {
+            graph_cache: Some(not_a_dir),
+            ..EmbedderOptions::default()
+        },
+    );
+    let embed = |e: &mut Embedder| {
+        e.embed_rgb(&image.data, image.width, image.height)
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    assert_eq!(embed(&mut usual), embed(&mut uncached));
+}
