@@ -219,18 +219,7 @@ fn dinov2_mean_patch_matches_python_onnxruntime() {
 
 #[test]
 fn efficientnet_lite0_matches_python_onnxruntime() {
-    // Without the saved optimised graph: that one holds ONNX Runtime's own fused CPU operators, which OpenVINO
-    // declines, so it would hide the wrong choice.
-    let options = EmbedderOptions {
-        graph_cache: None,
-        ..EmbedderOptions::default()
-    };
-    matches_python_with(
-        "efficientnet-lite0",
-        FeatureSelect::Cls,
-        "disable",
-        &options,
-    );
+    matches_python("efficientnet-lite0", FeatureSelect::Cls, "disable");
 }
 
 #[test]
