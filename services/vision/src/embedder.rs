@@ -154,14 +154,8 @@ impl Embedder {
                       batch_override: Option<(&str, usize)>,
                       file: &Path,
                       save_to: Option<&Path>| {
-            // The probe load only reads the signature: ONNX Runtime's CPU side does that without compiling.
-            let execution = if options.optimization == Optimization::Disable {
-                Execution::Cpu
-            } else {
-                spec.execution
-            };
             let mut builder =
-                build_session(&environment, options, execution).map_err(&model_error)?;
+                build_session(&environment, options, spec.execution).map_err(&model_error)?;
             if let Some((symbol, n)) = batch_override {
                 builder = builder
                     .with_dimension_override(symbol, n as i64)
@@ -246,7 +240,11 @@ impl Embedder {
                     ..options.clone()
                 };
                 let mut session = if options.batch.is_some() {
-                    commit(&probe_options, None, &path, None)?
+                    // It only reads the signature: ONNX Runtime's CPU side does that without compiling.
+                    build_session(&environment, &probe_options, Execution::Cpu)
+                        .map_err(&model_error)?
+                        .commit_from_file(&path)
+                        .map_err(|e| model_error(e.to_string()))?
                 } else {
                     optimising(options, None)?
                 };
