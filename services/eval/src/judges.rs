@@ -39,11 +39,14 @@ pub enum MemoryChoice {
     DefaultFisher,
     /// Prototype: no idea below the median similarity of a stored key to its nearest key of another name.
     DefaultNearestOther,
+    /// Our memory with "no idea" off: its nearest key (after whitening) always named — the most any "no idea"
+    /// rule on top of it can reach where every question is about a taught object.
+    DefaultAlways,
 }
 
 impl MemoryChoice {
     /// All choices, in report order.
-    pub const ALL: [MemoryChoice; 11] = [
+    pub const ALL: [MemoryChoice; 12] = [
         MemoryChoice::Default,
         MemoryChoice::Paper,
         MemoryChoice::OneNn,
@@ -55,6 +58,7 @@ impl MemoryChoice {
         MemoryChoice::DefaultSqrtFlip,
         MemoryChoice::DefaultFisher,
         MemoryChoice::DefaultNearestOther,
+        MemoryChoice::DefaultAlways,
     ];
 
     /// The name used on the command line, in tables and in JSON.
@@ -71,6 +75,7 @@ impl MemoryChoice {
             MemoryChoice::DefaultSqrtFlip => "default-sqrt-flip",
             MemoryChoice::DefaultFisher => "default-fisher",
             MemoryChoice::DefaultNearestOther => "default-nearest-other",
+            MemoryChoice::DefaultAlways => "default-always",
         }
     }
 
@@ -108,6 +113,9 @@ impl MemoryChoice {
             MemoryChoice::DefaultNearestOther => {
                 "prototype: no idea below the median of each key's similarity to its nearest other-name key"
             }
+            MemoryChoice::DefaultAlways => {
+                "memory crate `default` with `no_idea` off: the nearest key after whitening, always named"
+            }
         }
     }
 
@@ -142,6 +150,10 @@ impl MemoryChoice {
             MemoryChoice::DefaultCentre => MemoryConfig::Default(CosineConfig {
                 centre: true,
                 whiten: None,
+                ..CosineConfig::default()
+            }),
+            MemoryChoice::DefaultAlways => MemoryConfig::Default(CosineConfig {
+                no_idea: NoIdeaRule::Off,
                 ..CosineConfig::default()
             }),
             MemoryChoice::Paper => MemoryConfig::Paper(PaperConfig::default()),
@@ -551,5 +563,26 @@ mod tests {
         assert!("nope".parse::<MemoryChoice>().unwrap_err().contains("1nn"));
         assert!((upper_quantile(0.025) - 1.959_964).abs() < 1e-4);
         assert!((upper_quantile(0.5)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn default_always_names_the_nearest_key_where_default_has_no_idea() {
+        let (mut default, mut always) = (
+            MemoryChoice::Default.build(3).unwrap(),
+            MemoryChoice::DefaultAlways.build(3).unwrap(),
+        );
+        for judge in [&mut default, &mut always] {
+            judge.teach(0, "cup", &[1.0, 0.1, 0.0]).unwrap();
+            judge.teach(1, "pen", &[0.1, 1.0, 0.0]).unwrap();
+        }
+        // Far from both keys (cosine ≈ 0.1): below any calibrated threshold.
+        let far = [0.1, 0.0, 1.0];
+        let (d, a) = (default.ask(&far).unwrap(), always.ask(&far).unwrap());
+        assert_eq!(d.answer, None, "default has no idea: {d:?}");
+        assert_eq!(
+            a.answer, d.nearest,
+            "default-always says what default would have"
+        );
+        assert!(a.answer.is_some());
     }
 }

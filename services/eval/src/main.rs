@@ -65,8 +65,8 @@ pub struct Args {
     /// With split folders: the split whose images are asked.
     #[arg(long, default_value = "test")]
     pub ask: String,
-    /// Memories to compare (repeat): default, paper, 1nn; variants default-plain, default-centre, paper-phi0.1; prototypes
-    /// default-sqrt, default-flip, default-sqrt-flip, default-fisher, default-nearest-other.
+    /// Memories to compare (repeat): default, paper, 1nn; variants default-plain, default-centre, default-always,
+    /// paper-phi0.1; prototypes default-sqrt, default-flip, default-sqrt-flip, default-fisher, default-nearest-other.
     #[arg(long = "memory", default_values = ["default", "paper", "1nn"])]
     pub memories: Vec<MemoryChoice>,
     /// Where tables, JSON and plots are written (default `eval-out/<folder name>`).
