@@ -18,9 +18,13 @@ pub use agent::Agent;
 pub use dialogue::{Dialogue, Loaded, Reply};
 pub use voice::{RobotVoice, VoiceChoice};
 
-/// The memory file used without `--memory`: `$CACHE/memory/controller.mem`.
-pub fn default_memory_path() -> std::path::PathBuf {
-    shared::paths::cache_dir()
-        .join("memory")
-        .join("controller.mem")
+/// The memory file used without `--memory`: one per domain, so two domains' controllers never share one —
+/// `$CACHE/memory/controller.mem` for the default domain (where it always was), `controller-<domain>.mem`
+/// for any other.
+pub fn default_memory_path(domain: &shared::Domain) -> std::path::PathBuf {
+    let file = match domain.name() {
+        shared::domain::DEFAULT_DOMAIN => "controller.mem".to_owned(),
+        other => format!("controller-{other}.mem"),
+    };
+    shared::paths::cache_dir().join("memory").join(file)
 }

@@ -26,7 +26,8 @@ struct Args {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
     #[arg(long)]
     domain: Option<String>,
-    /// Memory file [default: $CACHE/memory/controller.mem].
+    /// Memory file, locked while the controller runs [default: $CACHE/memory/controller.mem in the default
+    /// domain, $CACHE/memory/controller-<domain>.mem in any other].
     #[arg(long)]
     memory: Option<PathBuf>,
     /// Which memory mechanism.
@@ -83,8 +84,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let path = args
         .memory
         .clone()
-        .unwrap_or_else(controller::default_memory_path);
-    let (dialogue, loaded) = Dialogue::open(config, MemoryStore::new(&path), args.forget_all)
+        .unwrap_or_else(|| controller::default_memory_path(&domain));
+    let store = MemoryStore::new(&path);
+    // Held until the process ends: a second controller on this file stops here, before reading it.
+    let _lock = store.lock()?;
+    let (dialogue, loaded) = Dialogue::open(config, store, args.forget_all)
         .with_context(|| format!("cannot open the memory {}", path.display()))?;
     report(&dialogue, &loaded, args.forget_all);
     let space = blackboard::Space::builder("controller")

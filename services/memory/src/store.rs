@@ -12,6 +12,7 @@
 use crate::{Associations, MemoryError};
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -48,6 +49,17 @@ pub enum StoreError {
         path: PathBuf,
         /// What check failed.
         detail: String,
+    },
+    /// Another process holds the file's lock: two controllers would overwrite each other's memory.
+    #[error(
+        "memory file {path} is in use by another controller (pid {pid}); stop that one, or give this one its \
+         own file with --memory"
+    )]
+    InUse {
+        /// The memory file.
+        path: PathBuf,
+        /// The holder's pid as it wrote it in the lock file (0 if unreadable).
+        pid: u32,
     },
     /// The file was written by a newer or unknown format version.
     #[error("memory file {path} has format version {version}; this program reads version {FORMAT_VERSION}")]
@@ -87,6 +99,60 @@ impl MemoryStore {
     /// The file's path.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The lock file beside the memory file: `<file>.lock`. The memory file itself cannot carry the lock, since
+    /// each save replaces it by a rename.
+    pub fn lock_path(&self) -> PathBuf {
+        let mut name = self.path.file_name().unwrap_or_default().to_os_string();
+        name.push(".lock");
+        self.path.with_file_name(name)
+    }
+
+    /// Takes the file's lock for as long as the returned [`StoreLock`] lives (an `flock` on [`Self::lock_path`],
+    /// released by the kernel however the process ends), or fails at once with [`StoreError::InUse`] naming the
+    /// holder.
+    pub fn lock(&self) -> Result<StoreLock, StoreError> {
+        let path = self.lock_path();
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fs::create_dir_all(dir).map_err(|source| self.io("create its directory", source))?;
+        }
+        let mut file = private_options()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|source| StoreError::Io {
+                path: path.clone(),
+                action: "open the lock",
+                source,
+            })?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let pid = fs::read_to_string(&path)
+                    .ok()
+                    .and_then(|s| s.trim().parse().ok())
+                    .unwrap_or(0);
+                return Err(StoreError::InUse {
+                    path: self.path.clone(),
+                    pid,
+                });
+            }
+            Err(fs::TryLockError::Error(source)) => {
+                return Err(StoreError::Io {
+                    path,
+                    action: "lock",
+                    source,
+                })
+            }
+        }
+        // The pid is for the message of whoever comes second; the lock holds without it.
+        let _ = file.set_len(0);
+        let _ = write!(file, "{}", std::process::id());
+        let _ = file.flush();
+        Ok(StoreLock { _file: file })
     }
 
     /// Reads the file, checking it whole; `Ok(None)` when there is no file yet. `dim` is the dimension the
@@ -174,6 +240,19 @@ impl MemoryStore {
     }
 }
 
+/// The lock of a memory file, held until dropped (see [`MemoryStore::lock`]).
+#[derive(Debug)]
+pub struct StoreLock {
+    _file: File,
+}
+
+/// Files of the memory are the owner's only: they hold what the robot was taught.
+fn private_options() -> fs::OpenOptions {
+    let mut o = fs::OpenOptions::new();
+    o.mode(0o600);
+    o
+}
+
 /// A writer that computes the CRC-32 of what passes through it.
 struct Checksummed<W: Write> {
     inner: W,
@@ -188,7 +267,14 @@ impl<W: Write> Checksummed<W> {
 }
 
 fn write_file(path: &Path, set: &Associations) -> io::Result<()> {
-    let file = File::create(path)?;
+    // A leftover of a crashed save by a process that had our pid; created anew and exclusively, so a link
+    // planted under the temporary name is never followed.
+    match fs::remove_file(path) {
+        Ok(()) => {}
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
+    }
+    let file = private_options().write(true).create_new(true).open(path)?;
     let mut out = Checksummed {
         inner: BufWriter::with_capacity(1 << 20, file),
         crc: crc32fast::Hasher::new(),
@@ -349,4 +435,53 @@ fn decode(bytes: &[u8], expected_dim: usize) -> Result<Associations, Decode> {
     }
     Associations::from_parts(dim, vocabulary, floats, labels)
         .map_err(|e: MemoryError| Decode::Corrupt(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    fn mode(p: &Path) -> u32 {
+        fs::metadata(p).unwrap().permissions().mode() & 0o777
+    }
+
+    #[test]
+    fn the_file_is_the_owners_and_a_planted_link_is_not_followed() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mem");
+        let store = MemoryStore::new(&path);
+        let victim = dir.path().join("victim");
+        fs::write(&victim, b"keep").unwrap();
+        let tmp = dir.path().join(format!("m.mem.tmp-{}", std::process::id()));
+        std::os::unix::fs::symlink(&victim, &tmp).unwrap();
+        store.save(&Associations::new(4).unwrap()).unwrap();
+        assert_eq!(mode(&path), 0o600);
+        assert_eq!(
+            fs::read(&victim).unwrap(),
+            b"keep",
+            "the link's target is untouched"
+        );
+        assert!(store.load(4).unwrap().is_some());
+    }
+
+    #[test]
+    fn a_second_lock_is_refused_naming_the_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = MemoryStore::new(dir.path().join("m.mem"));
+        let held = store.lock().unwrap();
+        assert_eq!(mode(&store.lock_path()), 0o600);
+        let e = store.lock().unwrap_err();
+        let text = e.to_string();
+        assert!(
+            matches!(e, StoreError::InUse { pid, .. } if pid == std::process::id()),
+            "{text}"
+        );
+        assert!(
+            text.contains("is in use by another controller (pid"),
+            "{text}"
+        );
+        drop(held);
+        store.lock().unwrap();
+    }
 }
