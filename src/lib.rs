@@ -390,3 +390,15 @@ pub fn wait_for_log(log: &std::path::Path, needle: &str, timeout: Duration) -> b
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+impl TestDomain {
+    /// A domain whose name is this one's followed by `suffix` (`x` and `x_y`), for tests of domains whose names
+    /// start with another's. It is wiped like any test domain.
+    pub fn extended(&self, suffix: &str) -> TestDomain {
+        let name = format!("{}{suffix}", self.name());
+        let domain = Domain::new(&name).unwrap_or_else(|e| panic!("test domain {name}: {e}"));
+        let td = TestDomain { domain };
+        td.wipe();
+        td
+    }
+}

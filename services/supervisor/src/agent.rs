@@ -3,7 +3,6 @@
 //! supervisor itself die, so a killed supervisor leaves no agent behind.
 
 use std::collections::VecDeque;
-use std::fs::OpenOptions;
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -14,6 +13,17 @@ use shared::Domain;
 
 use crate::config::{AgentSpec, RestartPolicy};
 use crate::spec::CommandSpec;
+
+/// The exit code by which an agent says its configuration is wrong (a port taken, an option refused):
+/// sysexits' `EX_CONFIG`. Starting it again with the same command line would fail the same way, so such an
+/// agent is reported as failed with the reason, whatever its restart policy; `restart`/`swap` start it again.
+pub const CONFIG_EXIT: i32 = 78;
+
+/// How often a running agent's log is looked at for the address it announces, until it has one.
+const ADDRESS_POLL: Duration = Duration::from_millis(100);
+
+/// How much of an agent's log, after its start, is searched for an address it announces.
+const ADDRESS_SCAN_BYTES: u64 = 64 * 1024;
 
 /// Where an agent is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,7 +42,7 @@ pub enum State {
     Exited,
     /// Restarted too often within its window; left stopped and reported.
     GivenUp,
-    /// Could not be started (missing binary, spawn error).
+    /// Could not be started (missing binary, spawn error), or exited saying its configuration is wrong.
     Failed,
 }
 
@@ -98,6 +108,9 @@ pub struct Agent {
     next_start: Option<Instant>,
     last_exit: Option<String>,
     stop: Option<Stop>,
+    address: Option<String>,
+    log_start: u64,
+    address_checked: Option<Instant>,
 }
 
 impl Agent {
@@ -116,7 +129,33 @@ impl Agent {
             next_start: None,
             last_exit: None,
             stop: None,
+            address: None,
+            log_start: 0,
+            address_checked: None,
         }
+    }
+
+    /// The address its running process serves on, as the process announced it: a line of its output that is
+    /// a URL (`http://127.0.0.1:8080/`, the viewer's first line), found by [`Agent::look_for_address`].
+    pub fn address(&self) -> Option<&str> {
+        self.child.as_ref().and(self.address.as_deref())
+    }
+
+    /// Looks in the log written since the process started for the URL it announces (at most every
+    /// [`ADDRESS_POLL`], and only in its first [`ADDRESS_SCAN_BYTES`]). Returns whether it found one now.
+    pub fn look_for_address(&mut self, now: Instant) -> bool {
+        if self.child.is_none() || self.address.is_some() {
+            return false;
+        }
+        if self
+            .address_checked
+            .is_some_and(|t| now.duration_since(t) < ADDRESS_POLL)
+        {
+            return false;
+        }
+        self.address_checked = Some(now);
+        self.address = announced_address(&self.log, self.log_start);
+        self.address.is_some()
     }
 
     /// Its state.
@@ -161,6 +200,8 @@ impl Agent {
             self.restarts += 1;
         }
         self.starts += 1;
+        self.address = None;
+        self.address_checked = None;
         match self.spawn(launch) {
             Ok(child) => {
                 tracing::info!(
@@ -181,13 +222,10 @@ impl Agent {
         }
     }
 
-    fn spawn(&self, launch: &Launch) -> Result<Child, String> {
+    fn spawn(&mut self, launch: &Launch) -> Result<Child, String> {
         let program = self.spec.command.resolve(&launch.bin_dirs)?;
         let args = crate::spec::expand_patterns(&self.spec.command.args)?;
-        let mut log = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&self.log)
+        let mut log = crate::paths::create_private_file(&self.log, false)
             .map_err(|e| format!("cannot open its log {}: {e}", self.log.display()))?;
         let _ = writeln!(
             log,
@@ -195,6 +233,7 @@ impl Agent {
             self.spec.command,
             program.display()
         );
+        self.log_start = log.metadata().map(|m| m.len()).unwrap_or(0);
         let err = log
             .try_clone()
             .map_err(|e| format!("cannot share its log file: {e}"))?;
@@ -259,6 +298,18 @@ impl Agent {
                 }
                 AfterStop::Stay => self.state = State::Stopped,
             }
+            return true;
+        }
+        if status.code() == Some(CONFIG_EXIT) {
+            let msg = format!("configuration error: {reason}");
+            tracing::error!(
+                "{}: pid {pid} ended with a {msg}; not restarted — fix its configuration and run `supervisor \
+                 restart {}`",
+                self.spec.name,
+                self.spec.name
+            );
+            self.last_exit = Some(msg);
+            self.state = State::Failed;
             return true;
         }
         self.after_exit(status.success(), uptime, now, pid, launch);
@@ -332,7 +383,7 @@ impl Agent {
             self.start(launch);
         } else {
             self.state = State::Backoff;
-            self.next_start = Some(now + delay);
+            self.next_start = Some(later(now, delay));
         }
     }
 
@@ -372,7 +423,7 @@ impl Agent {
                 signal_group(pid, libc::SIGTERM);
                 self.state = State::Stopping;
                 self.stop = Some(Stop {
-                    deadline: Instant::now() + launch.stop_timeout,
+                    deadline: later(Instant::now(), launch.stop_timeout),
                     killed: false,
                     then,
                 });
@@ -401,6 +452,15 @@ impl Agent {
     pub fn is_down(&self) -> bool {
         self.child.is_none()
     }
+}
+
+/// `now + d`, never panicking: the config keeps every duration within a day, but an `Instant` near the end of
+/// its range (or a duration from elsewhere) must not bring the supervisor down. Past the end it is a day
+/// from now, and failing that now itself, so a deadline comes early rather than never.
+pub fn later(now: Instant, d: Duration) -> Instant {
+    now.checked_add(d)
+        .or_else(|| now.checked_add(Duration::from_secs(86_400)))
+        .unwrap_or(now)
 }
 
 /// Delay before the `n`-th consecutive quick restart: `initial · 2^(n−1)`, at most `max`.
@@ -463,6 +523,25 @@ pub fn signal_name(s: i32) -> String {
         libc::SIGFPE => "SIGFPE".into(),
         n => format!("signal {n}"),
     }
+}
+
+/// The first line of `log` after byte `from` (within [`ADDRESS_SCAN_BYTES`]) that is a URL and nothing else.
+fn announced_address(log: &Path, from: u64) -> Option<String> {
+    let mut f = std::fs::File::open(log).ok()?;
+    f.seek(SeekFrom::Start(from)).ok()?;
+    let mut buf = Vec::new();
+    f.take(ADDRESS_SCAN_BYTES).read_to_end(&mut buf).ok()?;
+    let text = String::from_utf8_lossy(&buf);
+    // Only whole lines: one being written may not be complete yet.
+    let whole = text.rsplit_once('\n').map_or("", |(w, _)| w);
+    whole
+        .lines()
+        .map(str::trim)
+        .find(|l| {
+            (l.starts_with("http://") || l.starts_with("https://"))
+                && !l.contains(char::is_whitespace)
+        })
+        .map(str::to_owned)
 }
 
 /// The last non-empty line of a log file (its last 4 KiB), shortened for a status line.

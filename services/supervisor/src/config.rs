@@ -413,11 +413,20 @@ fn check_name(name: &str) -> Result<(), String> {
     }
 }
 
+/// The longest duration any setting may have: a day. Anything longer is a typo (`stop_timeout = 3e30`), and
+/// keeping every duration this short means adding one to an `Instant` can never overflow.
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+/// The most restarts a window may allow.
+pub const MAX_RESTARTS: u32 = 100_000;
+
 fn secs(what: &str, v: f64) -> Result<Duration, String> {
-    if v.is_finite() && v >= 0.0 {
+    if v.is_finite() && (0.0..=MAX_SECONDS).contains(&v) {
         Ok(Duration::from_secs_f64(v))
     } else {
-        Err(format!("{what} = {v}: must be a number of seconds ≥ 0"))
+        Err(format!(
+            "{what} = {v}: must be a number of seconds from 0 to {MAX_SECONDS} (a day)"
+        ))
     }
 }
 
@@ -453,6 +462,12 @@ fn policy(defaults: &PolicySection, own: &PolicySection) -> Result<Policy, Strin
         max_restarts: own.max_restarts.or(defaults.max_restarts).unwrap_or(10),
         window: pick(|p| p.window, "window", 60.0)?,
     };
+    if p.max_restarts > MAX_RESTARTS {
+        return Err(format!(
+            "max_restarts = {}: must be at most {MAX_RESTARTS}",
+            p.max_restarts
+        ));
+    }
     if p.backoff_max < p.backoff_initial {
         return Err("backoff_max must not be smaller than backoff_initial".into());
     }
@@ -536,6 +551,45 @@ args = ["--source", "folder:/data/images"]
             .unwrap_err()
             .to_string()
             .contains("sometimes"));
+    }
+
+    #[test]
+    fn durations_out_of_range_are_refused_with_their_name() {
+        for (key, value) in [
+            ("stop_timeout", "1e30"),
+            ("stop_timeout", "1e19"),
+            ("stop_timeout", "nan"),
+            ("stop_timeout", "inf"),
+            ("stop_timeout", "-1"),
+            ("ready_timeout", "86401"),
+        ] {
+            let text = format!("[supervisor]\n{key} = {value}\n[[agent]]\nname='a'\nbinary='x'\n");
+            let e = p(&text, None).unwrap_err().to_string();
+            assert!(
+                e.contains(key) && e.contains("a day"),
+                "{key} = {value}: {e}"
+            );
+        }
+        for key in ["backoff_initial", "backoff_max", "min_uptime", "window"] {
+            let text = format!("[defaults]\n{key} = 1e19\n[[agent]]\nname='a'\nbinary='x'\n");
+            let e = p(&text, None).unwrap_err().to_string();
+            assert!(e.contains(key), "{key}: {e}");
+            let text = format!("[[agent]]\nname='a'\nbinary='x'\n{key} = -0.5\n");
+            let e = p(&text, None).unwrap_err().to_string();
+            assert!(e.contains(&format!("agent a: {key}")), "{key}: {e}");
+        }
+        let e = p(
+            "[defaults]\nmax_restarts = 4000000000\n[[agent]]\nname='a'\nbinary='x'\n",
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("max_restarts"), "{e}");
+        let ok = "[supervisor]\nstop_timeout = 86400\n[[agent]]\nname='a'\nbinary='x'\n";
+        assert_eq!(
+            p(ok, None).unwrap().settings.stop_timeout,
+            Duration::from_secs(86_400)
+        );
     }
 
     #[test]

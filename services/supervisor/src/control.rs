@@ -104,6 +104,9 @@ pub struct AgentStatus {
     pub command: String,
     /// Its log file.
     pub log: String,
+    /// The address the running process serves on, as it announced it (the viewer's URL).
+    #[serde(default)]
+    pub address: Option<String>,
 }
 
 impl Status {

@@ -235,9 +235,9 @@ fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<i32> 
         return Ok(0);
     }
     let run_dir = paths::run_dir(domain);
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
+    paths::create_private_dir(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
     let log_path = paths::supervisor_log(domain);
-    let log = std::fs::File::create(&log_path)
+    let log = paths::create_private_file(&log_path, true)
         .with_context(|| format!("create {}", log_path.display()))?;
     let err = log.try_clone()?;
     let exe = std::env::current_exe().context("find the supervisor's own binary")?;
@@ -262,7 +262,10 @@ fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<i32> 
     }
     let mut child = cmd.spawn().context("start the background supervisor")?;
     let start = Instant::now();
-    let timeout = set.settings.ready_timeout + Duration::from_secs(20);
+    let timeout = set
+        .settings
+        .ready_timeout
+        .saturating_add(Duration::from_secs(20));
     loop {
         if let Some(code) = child.try_wait()? {
             eprintln!(
@@ -388,6 +391,13 @@ fn print_status(s: &Status) {
             a.restarts,
             if a.connected { "yes" } else { "no" },
             a.last_exit.as_deref().unwrap_or("-")
+        );
+    }
+    for a in s.agents.iter().filter(|a| a.address.is_some()) {
+        println!(
+            "{} serves {}",
+            a.name,
+            a.address.as_deref().unwrap_or_default()
         );
     }
 }

@@ -1,7 +1,9 @@
 //! Where a domain's supervisor keeps its files: `/tmp/whatisthis/<domain>/supervisor/` holds the control socket,
 //! the state file, the supervisor's own log and (unless the config moves them) the agents' logs.
 
-use std::path::PathBuf;
+use std::fs::{DirBuilder, File, OpenOptions, Permissions};
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
 
 use shared::Domain;
 
@@ -28,4 +30,25 @@ pub fn supervisor_log(domain: &Domain) -> PathBuf {
 /// Default folder of the agents' logs.
 pub fn default_log_dir(domain: &Domain) -> PathBuf {
     run_dir(domain).join("logs")
+}
+
+/// Creates `dir` (and its parents) for the owner only; an existing one is made owner-only too, since logs of
+/// transcripts and the control socket live there.
+pub fn create_private_dir(dir: &Path) -> std::io::Result<()> {
+    DirBuilder::new().recursive(true).mode(0o700).create(dir)?;
+    std::fs::set_permissions(dir, Permissions::from_mode(0o700))
+}
+
+/// Opens `path` for appending (emptied first when `truncate`), created readable and writable by the owner
+/// only; a file that existed with wider permissions is narrowed.
+pub fn create_private_file(path: &Path, truncate: bool) -> std::io::Result<File> {
+    let f = OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(!truncate)
+        .truncate(truncate)
+        .mode(0o600)
+        .open(path)?;
+    f.set_permissions(Permissions::from_mode(0o600))?;
+    Ok(f)
 }

@@ -6,8 +6,9 @@
 //! [`TICK`]: agents are reaped, restarted and killed from that loop, so there is no lock and no race between a
 //! crash and a control request.
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::os::fd::AsRawFd;
+use std::os::unix::fs::PermissionsExt;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use shared::Domain;
 
-use crate::agent::{AfterStop, Agent, Launch, State};
+use crate::agent::{later, AfterStop, Agent, Launch, State};
 use crate::config::{unknown_agent, ProcessSet};
 use crate::connection;
 use crate::control::{AgentStatus, Request, Response, Status};
@@ -27,6 +28,18 @@ pub const TICK: Duration = Duration::from_millis(10);
 
 /// How often the daemon is checked while the others wait for it.
 const DAEMON_POLL: Duration = Duration::from_millis(20);
+
+/// How long a control client has, from connecting, to send its whole request line.
+pub const REQUEST_DEADLINE: Duration = Duration::from_secs(2);
+
+/// The longest request line taken (a `swap` command line is far shorter).
+pub const MAX_REQUEST_BYTES: usize = 64 * 1024;
+
+/// Control connections read at once; more are refused until some are answered or time out.
+pub const MAX_CONNECTIONS: usize = 32;
+
+/// How long writing an answer may take before the client is given up.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// Why the supervisor cannot run.
 #[derive(Debug, thiserror::Error)]
@@ -69,6 +82,56 @@ fn install_signal_handlers() {
     }
 }
 
+/// A control connection whose request line has not fully arrived. It is read a piece at a time from the loop,
+/// so a client that sends slowly, or endlessly, never holds up a restart.
+struct Incoming {
+    stream: UnixStream,
+    line: Vec<u8>,
+    deadline: Instant,
+}
+
+/// What reading an incoming connection came to.
+enum Arrived {
+    /// Nothing complete yet.
+    More,
+    /// A whole request line (or what came before the client closed its side).
+    Line(String),
+    /// Closed with nothing sent, or broken.
+    Gone,
+    /// Over the size cap.
+    TooLong,
+}
+
+impl Incoming {
+    /// Reads what has arrived, without blocking.
+    fn read(&mut self) -> Arrived {
+        let mut buf = [0u8; 4096];
+        loop {
+            match std::io::Read::read(&mut self.stream, &mut buf) {
+                Ok(0) if self.line.is_empty() => return Arrived::Gone,
+                Ok(0) => return Arrived::Line(String::from_utf8_lossy(&self.line).into_owned()),
+                Ok(n) => {
+                    if let Some(end) = buf[..n].iter().position(|&b| b == b'\n') {
+                        self.line.extend_from_slice(&buf[..end]);
+                        return if self.line.len() > MAX_REQUEST_BYTES {
+                            Arrived::TooLong
+                        } else {
+                            Arrived::Line(String::from_utf8_lossy(&self.line).into_owned())
+                        };
+                    }
+                    self.line.extend_from_slice(&buf[..n]);
+                    if self.line.len() > MAX_REQUEST_BYTES {
+                        return Arrived::TooLong;
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Arrived::More,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => return Arrived::Gone,
+            }
+        }
+    }
+}
+
 /// A request whose answer waits until an agent has been started again.
 struct Pending {
     stream: UnixStream,
@@ -86,6 +149,7 @@ pub struct Supervisor {
     agents: Vec<Agent>,
     listener: UnixListener,
     pending: Vec<Pending>,
+    incoming: Vec<Incoming>,
     down_requests: Vec<UnixStream>,
     started: Instant,
     waiting_since: Option<Instant>,
@@ -100,7 +164,7 @@ impl Supervisor {
     /// folder and removes what dead processes left in the domain. Starts nothing yet.
     pub fn new(domain: Domain, set: ProcessSet) -> Result<Self, SupervisorError> {
         let run = paths::run_dir(&domain);
-        std::fs::create_dir_all(&run).map_err(io(format!("create {}", run.display())))?;
+        paths::create_private_dir(&run).map_err(io(format!("create {}", run.display())))?;
         let lock = take_lock(&domain)?;
         if let Some(s) = crate::control::is_up(&domain) {
             return Err(SupervisorError::AlreadyUp {
@@ -113,6 +177,9 @@ impl Supervisor {
         let _ = std::fs::remove_file(&sock);
         let listener =
             UnixListener::bind(&sock).map_err(io(format!("listen on {}", sock.display())))?;
+        // Anyone who can connect can stop the domain: the owner only.
+        std::fs::set_permissions(&sock, std::fs::Permissions::from_mode(0o600))
+            .map_err(io(format!("make {} owner-only", sock.display())))?;
         listener
             .set_nonblocking(true)
             .map_err(io("make the control socket non-blocking"))?;
@@ -121,13 +188,14 @@ impl Supervisor {
             .log_dir
             .clone()
             .unwrap_or_else(|| paths::default_log_dir(&domain));
-        std::fs::create_dir_all(&log_dir)
+        paths::create_private_dir(&log_dir)
             .map_err(io(format!("create the log folder {}", log_dir.display())))?;
         let mut agents = Vec::new();
         for spec in &set.agents {
             let log = log_dir.join(format!("{}.log", spec.name));
             // Each `up` starts fresh logs; restarts within a run append.
-            let _ = std::fs::write(&log, b"");
+            paths::create_private_file(&log, true)
+                .map_err(io(format!("create the log {}", log.display())))?;
             agents.push(Agent::new(spec.clone(), log));
         }
         let launch = Launch {
@@ -149,6 +217,7 @@ impl Supervisor {
             agents,
             listener,
             pending: Vec::new(),
+            incoming: Vec::new(),
             down_requests: Vec::new(),
             started: Instant::now(),
             waiting_since: None,
@@ -167,6 +236,7 @@ impl Supervisor {
             for a in &mut self.agents {
                 self.dirty |= a.reap(&self.launch, now);
                 self.dirty |= a.tick(&self.launch, now);
+                self.dirty |= a.look_for_address(now);
             }
             self.check_daemon_ready(now);
             self.answer_pending(now);
@@ -257,38 +327,84 @@ impl Supervisor {
         }
     }
 
+    /// Sleeps until a control connection has something to read (at most [`TICK`]), then takes new connections
+    /// and reads each open one as far as it has arrived. A request is handled once its line is whole; one that
+    /// is too long or not whole by its deadline is answered with an error and closed.
     fn serve_control(&mut self) {
-        let mut fds = [libc::pollfd {
-            fd: self.listener.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        }];
-        // SAFETY: one valid pollfd for the listener we own.
-        let n = unsafe { libc::poll(fds.as_mut_ptr(), 1, TICK.as_millis() as i32) };
-        if n <= 0 {
-            return;
+        let mut fds: Vec<libc::pollfd> = std::iter::once(self.listener.as_raw_fd())
+            .chain(self.incoming.iter().map(|c| c.stream.as_raw_fd()))
+            .map(|fd| libc::pollfd {
+                fd,
+                events: libc::POLLIN,
+                revents: 0,
+            })
+            .collect();
+        // SAFETY: `fds` holds valid pollfds for descriptors we own, and its length is passed with it.
+        let n = unsafe {
+            libc::poll(
+                fds.as_mut_ptr(),
+                fds.len() as libc::nfds_t,
+                TICK.as_millis() as i32,
+            )
+        };
+        if n > 0 && fds[0].revents != 0 {
+            self.accept_control();
         }
-        while let Ok((stream, _)) = self.listener.accept() {
-            self.handle(stream);
+        let now = Instant::now();
+        for mut c in std::mem::take(&mut self.incoming) {
+            match c.read() {
+                Arrived::More if now < c.deadline => self.incoming.push(c),
+                Arrived::More => reply(
+                    &mut c.stream,
+                    &Response::error(format!(
+                        "no complete request line within {:.0} s",
+                        REQUEST_DEADLINE.as_secs_f64()
+                    )),
+                ),
+                Arrived::Gone => {}
+                Arrived::TooLong => reply(
+                    &mut c.stream,
+                    &Response::error(format!(
+                        "request longer than {MAX_REQUEST_BYTES} bytes; a request is one short JSON line"
+                    )),
+                ),
+                Arrived::Line(line) => self.handle(c.stream, &line),
+            }
         }
     }
 
-    fn handle(&mut self, mut stream: UnixStream) {
-        let _ = stream.set_nonblocking(false);
-        let _ = stream.set_read_timeout(Some(Duration::from_secs(2)));
-        let mut line = String::new();
-        let read = stream
-            .try_clone()
-            .map(|s| BufReader::new(s).read_line(&mut line));
-        if !matches!(read, Ok(Ok(n)) if n > 0) {
-            return;
-        }
-        let request: Request = match serde_json::from_str(&line) {
-            Ok(r) => r,
-            Err(e) => {
+    fn accept_control(&mut self) {
+        while let Ok((mut stream, _)) = self.listener.accept() {
+            if self.incoming.len() >= MAX_CONNECTIONS {
+                let _ = stream.set_nonblocking(true);
                 reply(
                     &mut stream,
-                    &Response::error(format!("bad request ({e}): {}", line.trim())),
+                    &Response::error("too many control connections at once; try again"),
+                );
+                continue;
+            }
+            if stream.set_nonblocking(true).is_err() {
+                continue;
+            }
+            self.incoming.push(Incoming {
+                stream,
+                line: Vec::new(),
+                deadline: later(Instant::now(), REQUEST_DEADLINE),
+            });
+        }
+    }
+
+    fn handle(&mut self, mut stream: UnixStream, line: &str) {
+        // Answers are written blocking but bounded: a client that does not read cannot stall the loop.
+        let _ = stream.set_nonblocking(false);
+        let _ = stream.set_write_timeout(Some(REPLY_TIMEOUT));
+        let request: Request = match serde_json::from_str(line) {
+            Ok(r) => r,
+            Err(e) => {
+                let shown: String = line.trim().chars().take(200).collect();
+                reply(
+                    &mut stream,
+                    &Response::error(format!("bad request ({e}): {shown}")),
                 );
                 return;
             }
@@ -354,7 +470,12 @@ impl Supervisor {
             stream,
             agent: i,
             old_pid,
-            deadline: Instant::now() + self.launch.stop_timeout + Duration::from_secs(5),
+            deadline: later(
+                Instant::now(),
+                self.launch
+                    .stop_timeout
+                    .saturating_add(Duration::from_secs(5)),
+            ),
             verb,
         });
     }
@@ -386,7 +507,11 @@ impl Supervisor {
                 _ if now >= p.deadline => Some(Response::error(format!(
                     "{name} is still {} after {:.0} s",
                     a.state().name(),
-                    (self.launch.stop_timeout + Duration::from_secs(5)).as_secs_f64()
+                    (self
+                        .launch
+                        .stop_timeout
+                        .saturating_add(Duration::from_secs(5)))
+                    .as_secs_f64()
                 ))),
                 _ => None,
             };
@@ -434,6 +559,7 @@ impl Supervisor {
                     daemon: a.spec.daemon,
                     command: a.spec.command.to_string(),
                     log: a.log.display().to_string(),
+                    address: a.address().map(str::to_owned),
                 })
                 .collect(),
         }
@@ -445,7 +571,9 @@ impl Supervisor {
         let Ok(text) = serde_json::to_string_pretty(&self.status()) else {
             return;
         };
-        if std::fs::write(&tmp, text).is_ok() {
+        let written =
+            paths::create_private_file(&tmp, true).and_then(|mut f| f.write_all(text.as_bytes()));
+        if written.is_ok() {
             let _ = std::fs::rename(&tmp, &path);
         }
     }

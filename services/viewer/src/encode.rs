@@ -70,7 +70,13 @@ pub fn encode_rgb(
     frame_seq: u64,
     opts: JpegOptions,
 ) -> Result<Jpeg, EncodeError> {
-    let expected = width as usize * height as usize * 3;
+    // The header comes from another process's shared memory: a forged or torn one may claim any size.
+    let Some(expected) = (width as usize)
+        .checked_mul(height as usize)
+        .and_then(|n| n.checked_mul(3))
+    else {
+        return Err(EncodeError::Dimensions { width, height });
+    };
     if pixels.len() != expected {
         return Err(EncodeError::Size {
             width,
@@ -163,5 +169,7 @@ mod tests {
         ));
         let e = encode_rgb(&[], 0, 4, 1, JpegOptions::default()).unwrap_err();
         assert!(matches!(e, EncodeError::Dimensions { .. }));
+        let e = encode_rgb(&[0u8; 12], u32::MAX, u32::MAX, 1, JpegOptions::default()).unwrap_err();
+        assert!(matches!(e, EncodeError::Dimensions { .. }), "{e}");
     }
 }

@@ -9,6 +9,7 @@
 use std::convert::Infallible;
 use std::net::{IpAddr, SocketAddr, TcpListener};
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::task::{Context, Poll};
 use std::time::Duration;
@@ -19,8 +20,8 @@ use http_body_util::{BodyExt, Full};
 use hyper::body::{Body, Frame, Incoming};
 use hyper::header::{HeaderValue, CACHE_CONTROL, CONTENT_TYPE, HOST, RETRY_AFTER};
 use hyper::{Method, Request, Response, StatusCode};
-use hyper_util::rt::TokioIo;
-use tokio::sync::mpsc;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use tokio::sync::{mpsc, Semaphore};
 
 use crate::hub::{FrameRx, Hub, StateRx, StreamSlot};
 use crate::ViewerError;
@@ -56,11 +57,32 @@ pub fn bind(addr: SocketAddr) -> Result<(TcpListener, SocketAddr), ViewerError> 
     Ok((listener, local))
 }
 
+/// Listens on `addr`, or, when `or_free` and its port is taken, on a free port of the same address: several
+/// domains on one machine then each get a viewer (the address is printed, and `supervisor status` shows it).
+pub fn bind_or_free(
+    addr: SocketAddr,
+    or_free: bool,
+) -> Result<(TcpListener, SocketAddr), ViewerError> {
+    match bind(addr) {
+        Err(ViewerError::PortInUse { .. }) if or_free => {
+            tracing::info!(
+                "{addr} is in use (another domain's viewer?): taking a free port instead"
+            );
+            bind(SocketAddr::new(addr.ip(), 0))
+        }
+        other => other,
+    }
+}
+
 /// Serving options.
 #[derive(Clone, Copy, Debug)]
 pub struct ServeOptions {
     /// Answer requests whose `Host` is not a loopback name (only with `--allow-remote`).
     pub allow_remote: bool,
+    /// How long a client has to send a request's headers before it is disconnected.
+    pub header_timeout: Duration,
+    /// Connections served at once; one more is answered 503 and closed.
+    pub max_connections: usize,
 }
 
 /// Starts the HTTP thread, which serves `listener` for the rest of the process.
@@ -80,6 +102,9 @@ pub fn serve(listener: TcpListener, hub: Arc<Hub>, opts: ServeOptions) -> std::i
 }
 
 async fn accept(listener: tokio::net::TcpListener, hub: Arc<Hub>, opts: ServeOptions) {
+    // Every connection holds a permit until it ends: half-sent requests cannot use up the process's file
+    // descriptors, and whatever the load, the viewer keeps a few to answer with.
+    let permits = Arc::new(Semaphore::new(opts.max_connections));
     loop {
         let (sock, peer) = match listener.accept().await {
             Ok(c) => c,
@@ -90,13 +115,22 @@ async fn accept(listener: tokio::net::TcpListener, hub: Arc<Hub>, opts: ServeOpt
                 continue;
             }
         };
+        let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
+            refuse(sock, opts.max_connections);
+            continue;
+        };
         let hub = Arc::clone(&hub);
         tokio::spawn(async move {
+            let _permit = permit;
             let service = hyper::service::service_fn(move |rq| {
                 let hub = Arc::clone(&hub);
                 async move { Ok::<_, Infallible>(handle(rq, &hub, opts)) }
             });
+            // The header timeout needs hyper's timer; without one a client that never finishes its request
+            // held its connection for good.
             if let Err(e) = hyper::server::conn::http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(opts.header_timeout)
                 .serve_connection(TokioIo::new(sock), service)
                 .await
             {
@@ -104,6 +138,18 @@ async fn accept(listener: tokio::net::TcpListener, hub: Arc<Hub>, opts: ServeOpt
             }
         });
     }
+}
+
+/// Answers a connection over the limit with a 503, without waiting for its request, and closes it.
+fn refuse(sock: tokio::net::TcpStream, max: usize) {
+    static LOGGED: AtomicBool = AtomicBool::new(false);
+    if !LOGGED.swap(true, Ordering::Relaxed) {
+        tracing::warn!("refusing connections: {max} are open already (--max-connections)");
+    }
+    // Best effort and never waiting: a client that cannot take these bytes at once just sees the close.
+    let _ = sock.try_write(
+        b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nRetry-After: 5\r\nConnection: close\r\n\r\n",
+    );
 }
 
 fn full(status: StatusCode, content_type: &'static str, body: impl Into<Bytes>) -> Reply {

@@ -17,6 +17,11 @@ pub mod http;
 pub mod hub;
 pub mod state;
 
+/// The exit code of a viewer that cannot run as configured (its port taken, an address refused): sysexits'
+/// `EX_CONFIG`. The supervisor reports an agent that exits with it as failed, with the reason, instead of
+/// restarting it: the same configuration would fail the same way.
+pub const CONFIG_EXIT: u8 = 78;
+
 /// Why the viewer cannot start or serve.
 #[derive(Debug, thiserror::Error)]
 pub enum ViewerError {
@@ -46,4 +51,17 @@ pub enum ViewerError {
         /// What the system said.
         source: std::io::Error,
     },
+}
+
+impl ViewerError {
+    /// Whether the error lies in what was asked for (the address), so that starting again cannot help.
+    pub fn is_configuration(&self) -> bool {
+        match self {
+            ViewerError::PortInUse { .. } | ViewerError::RemoteRefused { .. } => true,
+            ViewerError::Listen { source, .. } => matches!(
+                source.kind(),
+                std::io::ErrorKind::AddrNotAvailable | std::io::ErrorKind::PermissionDenied
+            ),
+        }
+    }
 }

@@ -3,6 +3,8 @@
 
 use std::io::Write;
 use std::net::{IpAddr, SocketAddr};
+use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::Context;
 use blackboard::Space;
@@ -13,6 +15,7 @@ use viewer::encode::JpegOptions;
 use viewer::http::{self, ServeOptions};
 use viewer::hub::Hub;
 use viewer::state::PageState;
+use viewer::{ViewerError, CONFIG_EXIT};
 
 /// Shows what the robot sees, says and hears as a local web page.
 #[derive(Parser, Debug)]
@@ -24,6 +27,9 @@ struct Args {
     /// TCP port (0: any free port; the address is printed on stdout).
     #[arg(long, default_value_t = 8080)]
     port: u16,
+    /// When --port is taken (another domain's viewer), listen on a free port instead of failing.
+    #[arg(long)]
+    or_free_port: bool,
     /// Address to listen on; only loopback addresses unless --allow-remote.
     #[arg(long, default_value = "127.0.0.1")]
     bind: IpAddr,
@@ -42,6 +48,21 @@ struct Args {
     /// Live streams (events and pictures, two per open page) served at once.
     #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=1024))]
     max_streams: u32,
+    /// Seconds a client has to send a request's headers; a slower one is disconnected.
+    #[arg(long, default_value_t = 10.0, value_parser = parse_timeout)]
+    header_timeout: f64,
+    /// Connections open at once (live streams included); one more is refused at once.
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(2..=4096))]
+    max_connections: u32,
+}
+
+fn parse_timeout(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if (0.1..=3600.0).contains(&x) => Ok(x),
+        _ => Err(format!(
+            "{s:?} is not a number of seconds between 0.1 and 3600"
+        )),
+    }
 }
 
 fn parse_fps(s: &str) -> Result<f64, String> {
@@ -53,12 +74,42 @@ fn parse_fps(s: &str) -> Result<f64, String> {
     }
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> ExitCode {
     let args = Args::parse();
     blackboard::logging::init("viewer");
+    match run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let config = e
+                .downcast_ref::<ViewerError>()
+                .is_some_and(ViewerError::is_configuration);
+            // One line: the supervisor shows a log's last line as the reason. A configuration error is not a
+            // bug, so it never gets a backtrace; anything else gets one only when RUST_BACKTRACE asks for it
+            // (anyhow captured it then).
+            if config || !backtrace_wanted() {
+                eprintln!("viewer: {e:#}");
+            } else {
+                eprintln!("viewer: {e:?}");
+            }
+            if config {
+                ExitCode::from(CONFIG_EXIT)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+fn backtrace_wanted() -> bool {
+    ["RUST_LIB_BACKTRACE", "RUST_BACKTRACE"]
+        .iter()
+        .any(|v| std::env::var(v).is_ok_and(|v| v != "0"))
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
     let domain = Domain::resolve(args.domain.as_deref())?;
     let ip = http::check_bind(args.bind, args.allow_remote)?;
-    let (listener, addr) = http::bind(SocketAddr::new(ip, args.port))?;
+    let (listener, addr) = http::bind_or_free(SocketAddr::new(ip, args.port), args.or_free_port)?;
 
     let hub = Hub::new(args.max_streams as usize);
     hub.publish_state(serde_json::to_string(&PageState::waiting(domain.name()))?);
@@ -67,6 +118,8 @@ fn main() -> anyhow::Result<()> {
         hub.clone(),
         ServeOptions {
             allow_remote: args.allow_remote,
+            header_timeout: Duration::from_secs_f64(args.header_timeout),
+            max_connections: args.max_connections as usize,
         },
     )
     .context("cannot start the HTTP threads")?;
