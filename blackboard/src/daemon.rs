@@ -6,7 +6,7 @@
 //! publisher memory and readers take the samples themselves.
 
 use std::collections::HashMap;
-use std::sync::mpsc;
+use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
@@ -25,8 +25,14 @@ use crate::snapshot::{Saved, Snapshot};
 /// Node name of the daemon; clients and the inspector find it by this name.
 pub const DAEMON_NODE_NAME: &str = "blackboardd";
 
-/// How often the daemon does its housekeeping: dead-process cleanup, and the snapshot when a small value changed.
+/// How often the daemon removes dead processes' resources.
 const HOUSEKEEPING: Duration = Duration::from_millis(200);
+
+/// Least time between two snapshots. A small value accepted while the last snapshot is older than this is
+/// handed to the housekeeping thread at once; under a stream of writes, at most this long after it was accepted.
+/// So an accepted small-value write is in the snapshot file within this pace plus one file write (about a
+/// millisecond), whether or not any client is alive (docs/ARCHITECTURE.md, "Entries valid at the crash").
+pub const SNAPSHOT_PACE: Duration = Duration::from_millis(20);
 
 /// What the daemon found when it started, for its log.
 #[derive(Debug, Clone, Copy)]
@@ -205,12 +211,24 @@ impl Daemon {
         // One listener and a deadline: waiting on the listener itself is a single blocking receive, where a wait
         // set adds an epoll round and its own bookkeeping to every request's path.
         let housekeeper = Housekeeper::start(state.cfg.clone(), state.snapshot.clone());
-        let mut next_snapshot = Instant::now() + HOUSEKEEPING;
+        let mut next_cleanup = Instant::now() + HOUSEKEEPING;
+        // When the last snapshot was handed over: the next one may go at `last_snapshot + SNAPSHOT_PACE`.
+        let mut last_snapshot = Instant::now()
+            .checked_sub(SNAPSHOT_PACE)
+            .unwrap_or_else(Instant::now);
         let served = loop {
             if signals::termination_requested() {
                 break Ok(());
             }
-            let left = next_snapshot.saturating_duration_since(Instant::now());
+            let deadline = if state.dirty {
+                last_snapshot + SNAPSHOT_PACE
+            } else if housekeeper.is_none() {
+                next_cleanup
+            } else {
+                // Nothing is due here: the housekeeping thread cleans; this wake only bounds the wait.
+                Instant::now() + HOUSEKEEPING
+            };
+            let left = deadline.saturating_duration_since(Instant::now());
             match signals::timed_wait(&wake, |_| {}, left) {
                 Ok(()) => {}
                 Err(Error::Interrupted) => break Ok(()),
@@ -219,12 +237,14 @@ impl Daemon {
             if let Err(e) = serve(&mut state, &server, &replies) {
                 break Err(e);
             }
-            if Instant::now() >= next_snapshot {
-                if housekeeper.is_none() {
-                    clean_dead_nodes(&state.cfg);
-                }
+            let now = Instant::now();
+            if housekeeper.is_none() && now >= next_cleanup {
+                clean_dead_nodes(&state.cfg);
+                next_cleanup = now + HOUSEKEEPING;
+            }
+            if state.dirty && now >= last_snapshot + SNAPSHOT_PACE {
                 state.hand_over_snapshot(housekeeper.as_ref());
-                next_snapshot = Instant::now() + HOUSEKEEPING;
+                last_snapshot = now;
             }
         };
         // Pending snapshot writes finish before the last one, written here.
@@ -272,6 +292,11 @@ impl State {
     /// Applies one request to the table. Returns the verdict and, for an accepted write, the slot to trigger.
     fn decide(&mut self, req: &Request, now: u64) -> (Verdict, Option<usize>) {
         let refuse = |o: Outcome, held: u8| (Verdict::error(o, held), None);
+        // Checked before anything else: a NaN stored as the entry's priority would refuse every later write
+        // and make the snapshot unreadable.
+        if !req.priority.is_finite() {
+            return refuse(Outcome::BadPriority, 0);
+        }
         let key = match KeyName::new(req.key.as_str()) {
             Ok(k) => k,
             Err(_) => return refuse(Outcome::BadRequest, 0),
@@ -300,7 +325,7 @@ impl State {
                 keys::KeyCheckError::TooLarge { .. } => refuse(Outcome::TooLarge, held),
             };
         }
-        let slot = match self.slot_of(&key, op) {
+        let slot = match self.slot_of(&key, op, now) {
             Some(s) if self.stuck[s] => return refuse(Outcome::BadRequest, 0),
             Some(s) => s,
             None if op == Op::Invalidate => {
@@ -367,20 +392,57 @@ impl State {
         }
     }
 
-    /// The slot of `key`, taking a free one for a new key (not for an invalidation).
-    fn slot_of(&mut self, key: &KeyName, op: Op) -> Option<usize> {
+    /// The slot of `key`, taking one for a new key (not for an invalidation): a free slot, else the slot of an
+    /// undeclared key that is no longer valid (expired or invalidated), which that key gives up.
+    fn slot_of(&mut self, key: &KeyName, op: Op, now: u64) -> Option<usize> {
         if let Some(&i) = self.index.get(key.as_str()) {
             return Some(i);
         }
         if op == Op::Invalidate {
             return None;
         }
-        let free =
-            (0..self.slots.len()).find(|&i| self.slots[i].key.is_empty() && !self.stuck[i])?;
-        self.slots[free] = EntrySlot::empty();
-        self.slots[free].key = *key;
-        self.index.insert(key.as_str().to_owned(), free);
-        Some(free)
+        let slot = self.slot_for_new_key(key, now)?;
+        let old = self.slots[slot].key;
+        if !old.is_empty() {
+            tracing::info!(
+                "key {old} is no longer valid and was never declared: its table slot {slot} goes to {key}"
+            );
+            self.index.remove(old.as_str());
+            // The notifier belongs to the old key's trigger service.
+            self.triggers.remove(&slot);
+        }
+        self.slots[slot] = EntrySlot::empty();
+        self.slots[slot].key = *key;
+        self.index.insert(key.as_str().to_owned(), slot);
+        Some(slot)
+    }
+
+    /// Which slot a key without one gets, if any. Every system key not yet written keeps a free slot of its own,
+    /// so undeclared keys can never crowd out `name` or `camera`.
+    fn slot_for_new_key(&self, key: &KeyName, now: u64) -> Option<usize> {
+        let usable = |i: &usize| !self.stuck[*i];
+        let mut empty = (0..self.slots.len())
+            .filter(usable)
+            .filter(|&i| self.slots[i].key.is_empty());
+        let reserved = if keys::spec(key.as_str()).is_some() {
+            0
+        } else {
+            keys::SYSTEM_KEYS
+                .iter()
+                .filter(|k| !self.index.contains_key(k.name))
+                .count()
+        };
+        if let Some(i) = empty.clone().nth(reserved) {
+            return Some(i);
+        }
+        // The least recently written of the reclaimable slots: the one least likely to be read again.
+        let reclaimable = (0..self.slots.len()).filter(usable).filter(|&i| {
+            let s = &self.slots[i];
+            !s.key.is_empty() && keys::spec(s.key.as_str()).is_none() && !s.header.is_valid(now)
+        });
+        reclaimable
+            .min_by_key(|&i| self.slots[i].header.written_ns)
+            .or_else(|| if reserved == 0 { empty.next() } else { None })
     }
 
     /// Wakes everyone waiting on the slot's key.
@@ -434,40 +496,34 @@ fn clean_dead_nodes(cfg: &Config) {
     }
 }
 
+/// The snapshot waiting for the housekeeping thread. One place, not a queue: a newer snapshot replaces one not
+/// yet written, so a slow disk costs intermediate snapshots, never memory.
+#[derive(Default)]
+struct PendingSave {
+    saved: Option<Saved>,
+    stop: bool,
+}
+
+type SaveSlot = std::sync::Arc<(Mutex<PendingSave>, Condvar)>;
+
 /// The daemon's second thread: dead processes' cleanup and snapshot writes, which take milliseconds of file
 /// system work, kept off the path of the requests.
 struct Housekeeper {
-    saves: mpsc::Sender<Saved>,
+    pending: SaveSlot,
     thread: std::thread::JoinHandle<()>,
 }
 
 impl Housekeeper {
     /// Starts the thread; `None` (logged) if it cannot be made, and the daemon does the chores itself.
     fn start(cfg: Config, snapshot: Snapshot) -> Option<Self> {
-        let (saves, pending) = mpsc::channel::<Saved>();
-        let work = move || {
-            let mut next_cleanup = Instant::now() + HOUSEKEEPING;
-            loop {
-                match pending.recv_timeout(next_cleanup.saturating_duration_since(Instant::now())) {
-                    Ok(saved) => {
-                        if let Err(e) = snapshot.write(&saved) {
-                            tracing::warn!("snapshot not saved: {e}");
-                        }
-                    }
-                    Err(mpsc::RecvTimeoutError::Timeout) => {}
-                    Err(mpsc::RecvTimeoutError::Disconnected) => return,
-                }
-                if Instant::now() >= next_cleanup {
-                    clean_dead_nodes(&cfg);
-                    next_cleanup = Instant::now() + HOUSEKEEPING;
-                }
-            }
-        };
+        let pending: SaveSlot = Default::default();
+        let theirs = pending.clone();
+        let work = move || housekeeping(&cfg, &snapshot, &theirs);
         match std::thread::Builder::new()
             .name("housekeeping".into())
             .spawn(work)
         {
-            Ok(thread) => Some(Self { saves, thread }),
+            Ok(thread) => Some(Self { pending, thread }),
             Err(e) => {
                 tracing::warn!("no housekeeping thread ({e}); the daemon's loop does the chores");
                 None
@@ -475,16 +531,67 @@ impl Housekeeper {
         }
     }
 
-    /// Queues a snapshot write; gives it back if the thread is gone.
+    /// Hands over a snapshot to write, replacing one still waiting; gives it back if the thread is gone.
     fn save(&self, saved: Saved) -> Option<Saved> {
-        self.saves.send(saved).err().map(|e| e.0)
+        if self.thread.is_finished() {
+            return Some(saved);
+        }
+        let (lock, wake) = &*self.pending;
+        let Ok(mut pending) = lock.lock() else {
+            return Some(saved);
+        };
+        pending.saved = Some(saved);
+        wake.notify_one();
+        None
     }
 
-    /// Lets queued writes finish and ends the thread.
+    /// Lets the waiting write finish and ends the thread.
     fn stop(self) {
-        drop(self.saves);
+        let (lock, wake) = &*self.pending;
+        if let Ok(mut pending) = lock.lock() {
+            pending.stop = true;
+            wake.notify_one();
+        }
         if self.thread.join().is_err() {
             tracing::warn!("the housekeeping thread had panicked");
+        }
+    }
+}
+
+/// The housekeeping thread's loop: writes each snapshot handed over, removes dead processes' resources every
+/// [`HOUSEKEEPING`], and ends once asked to with nothing left to write.
+fn housekeeping(cfg: &Config, snapshot: &Snapshot, pending: &SaveSlot) {
+    let (lock, wake) = &**pending;
+    let mut next_cleanup = Instant::now() + HOUSEKEEPING;
+    loop {
+        let (saved, stop) = {
+            let Ok(mut guard) = lock.lock() else {
+                return;
+            };
+            while guard.saved.is_none() && !guard.stop {
+                let left = next_cleanup.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                guard = match wake.wait_timeout(guard, left) {
+                    Ok((g, _)) => g,
+                    Err(_) => return,
+                };
+            }
+            (guard.saved.take(), guard.stop)
+        };
+        match saved {
+            Some(saved) => {
+                if let Err(e) = snapshot.write(&saved) {
+                    tracing::warn!("snapshot not saved: {e}");
+                }
+            }
+            None if stop => return,
+            None => {}
+        }
+        if Instant::now() >= next_cleanup {
+            clean_dead_nodes(cfg);
+            next_cleanup = Instant::now() + HOUSEKEEPING;
         }
     }
 }

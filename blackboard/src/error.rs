@@ -18,6 +18,9 @@ pub enum Error {
     /// The value could not be encoded or parsed.
     #[error(transparent)]
     Value(#[from] ValueError),
+    /// The priority or validity of a write is not acceptable.
+    #[error(transparent)]
+    WriteParam(#[from] shared::entry::WriteParamError),
     /// The domain name is not acceptable.
     #[error(transparent)]
     Domain(#[from] shared::domain::DomainError),
@@ -44,7 +47,9 @@ pub enum Error {
     },
     /// The daemon's table has no room for another key.
     #[error(
-        "the blackboard table is full ({} keys); restart the daemon to drop unused keys",
+        "the blackboard table is full: its {} slots hold valid keys (and a few are kept for the system keys); \
+         invalidate keys no longer needed (`bb invalidate KEY`) or write them with a validity \
+         (`--validity SECONDS`): a key that is invalidated or expired gives its slot to the next new key",
         shared::MAX_ENTRIES
     )]
     TableFull,

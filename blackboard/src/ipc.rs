@@ -208,11 +208,11 @@ pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
     if alive > 0 {
         return false;
     }
-    let prefix = domain.prefix();
     let mut removed = false;
     if let Ok(dir) = std::fs::read_dir("/dev/shm") {
         for entry in dir.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+            // Exactly this domain's: `x` must not take the files of a live `x_y`.
+            if domain.owns_file(&entry.file_name().to_string_lossy()) {
                 removed |= std::fs::remove_file(entry.path()).is_ok();
             }
         }

@@ -72,6 +72,9 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
             });
         }
         keys::check(&self.key, P::KIND, len, elem_bytes)?;
+        // Checked before publishing, so a refused write leaves no sample behind.
+        shared::entry::check_priority(options.priority)?;
+        shared::entry::validity_ns(options.validity)?;
         let mut sample = self
             .publisher
             .loan_slice_uninit(len)
@@ -107,7 +110,7 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
             .map_err(ipc(format!("publish a sample of {}", self.key)))?;
         let mut req = self
             .space
-            .request(Op::Write, P::KIND as u8, self.key_name, options);
+            .request(Op::Write, P::KIND as u8, self.key_name, options)?;
         req.payload_seq = tag.seq;
         req.len = len as u64;
         req.elem_bytes = elem_bytes as u32;

@@ -10,10 +10,17 @@ use shared::value::{SmallValue, Value, ValueKind};
 use shared::{EntrySlot, KeyName, Label, MAX_ENTRIES};
 
 /// A snapshot's contents.
-#[derive(Serialize, Deserialize)]
+#[derive(Serialize)]
 pub(crate) struct Saved {
     boot_id: String,
     entries: Vec<SavedEntry>,
+}
+
+/// A snapshot as read back: each entry is decoded on its own, so one damaged entry costs that entry only.
+#[derive(Deserialize)]
+struct Stored {
+    boot_id: String,
+    entries: Vec<serde_json::Value>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -52,7 +59,11 @@ impl Snapshot {
         let entries = slots
             .iter()
             .enumerate()
-            .filter(|(_, s)| !s.key.is_empty() && !s.header.kind().is_payload())
+            // A priority that is not a number has no JSON form (it would be written as null); no daemon stores
+            // one, and should a table left by an older daemon hold one, that entry is not worth keeping.
+            .filter(|(_, s)| {
+                !s.key.is_empty() && !s.header.kind().is_payload() && s.header.priority.is_finite()
+            })
             .map(|(slot, s)| SavedEntry {
                 slot,
                 key: s.key.as_str().to_owned(),
@@ -87,7 +98,7 @@ impl Snapshot {
             Ok(b) => b,
             Err(_) => return slots,
         };
-        let saved: Saved = match serde_json::from_slice(&bytes) {
+        let saved: Stored = match serde_json::from_slice(&bytes) {
             Ok(s) => s,
             Err(e) => {
                 tracing::warn!("ignoring unreadable snapshot {}: {e}", self.path.display());
@@ -97,7 +108,26 @@ impl Snapshot {
         if saved.boot_id != boot_id() {
             return slots;
         }
-        for e in saved.entries {
+        for (n, raw) in saved.entries.into_iter().enumerate() {
+            let e: SavedEntry = match serde_json::from_value(raw) {
+                Ok(e) => e,
+                Err(err) => {
+                    tracing::warn!(
+                        "ignoring entry {n} of the snapshot {}: {err}",
+                        self.path.display()
+                    );
+                    continue;
+                }
+            };
+            if !e.priority.is_finite() {
+                tracing::warn!(
+                    "ignoring entry {:?} of the snapshot {}: priority {} is not a finite number",
+                    e.key,
+                    self.path.display(),
+                    e.priority
+                );
+                continue;
+            }
             let kind = ValueKind::from_u8(e.kind);
             let Ok(key) = KeyName::new(&e.key) else {
                 continue;
@@ -135,4 +165,34 @@ impl Snapshot {
 
 fn decode_raw(kind: ValueKind, bytes: &[u8]) -> Option<Value> {
     Value::decode(kind, &SmallValue::from_raw(bytes).ok()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_bad_entry_costs_that_entry_only() {
+        let dir = std::env::temp_dir().join(format!("wit-snapshot-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let snapshot = Snapshot::new(dir.join("table.snapshot"));
+        let good = |slot: usize, key: &str, priority: serde_json::Value| {
+            serde_json::json!({
+                "slot": slot, "key": key, "kind": ValueKind::Int as u8,
+                "value": Value::Int(7).encode().unwrap().as_bytes(),
+                "seq": 1, "written_ns": 1, "expires_ns": 0, "priority": priority,
+                "writer_name": "t", "writer_pid": 1,
+            })
+        };
+        let file = serde_json::json!({
+            "boot_id": boot_id(),
+            "entries": [good(0, "kept", 1.0.into()), good(1, "nan", serde_json::Value::Null), "junk"],
+        });
+        std::fs::write(dir.join("table.snapshot"), file.to_string()).unwrap();
+        let slots = snapshot.load();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(slots[0].key.as_str(), "kept");
+        assert_eq!(slots[0].small_value(2), Some(Value::Int(7)));
+        assert!(slots[1].key.is_empty());
+    }
 }

@@ -329,7 +329,7 @@ impl Space {
         }
         let encoded = value.encode()?;
         keys::check(key, kind, encoded.as_bytes().len(), 1)?;
-        let mut req = self.request(Op::Write, kind as u8, key_name, options);
+        let mut req = self.request(Op::Write, kind as u8, key_name, options)?;
         req.len = encoded.as_bytes().len() as u64;
         req.value = encoded;
         self.submit(key, kind, &req)
@@ -346,7 +346,7 @@ impl Space {
             validity: None,
             priority,
         };
-        let req = self.request(Op::Invalidate, ValueKind::Nothing as u8, key_name, options);
+        let req = self.request(Op::Invalidate, ValueKind::Nothing as u8, key_name, options)?;
         self.submit(key, ValueKind::Nothing, &req)
     }
 
@@ -409,18 +409,26 @@ impl Space {
         PayloadReader::new(self, key)
     }
 
-    pub(crate) fn request(&self, op: Op, kind: u8, key: KeyName, options: WriteOptions) -> Request {
-        let validity_ns = options.validity.and_then(clock::secs_to_ns).unwrap_or(0);
-        Request::new(
+    /// A request for `key`; refuses a priority or validity the daemon could not honour.
+    pub(crate) fn request(
+        &self,
+        op: Op,
+        kind: u8,
+        key: KeyName,
+        options: WriteOptions,
+    ) -> Result<Request> {
+        let priority = shared::entry::check_priority(options.priority)?;
+        let validity_ns = shared::entry::validity_ns(options.validity)?;
+        Ok(Request::new(
             op,
             kind,
             key,
-            options.priority,
+            priority,
             validity_ns,
             self.client_id,
             self.label,
             self.replies.id().value(),
-        )
+        ))
     }
 
     /// Sends a request until a daemon answers or the timeout passes, and turns the verdict into a result.
@@ -455,6 +463,9 @@ impl Space {
             }),
             Outcome::TableFull => Err(Error::TableFull),
             Outcome::BadRequest => Err(Error::BadRequest(key.to_owned())),
+            Outcome::BadPriority => Err(Error::WriteParam(
+                shared::entry::WriteParamError::Priority(req.priority),
+            )),
         }
     }
 

@@ -15,6 +15,9 @@ pub const DEFAULT_DOMAIN: &str = "default";
 /// so the limit keeps a margin below that.
 pub const MAX_DOMAIN_LEN: usize = 24;
 
+/// Last character of a domain's file prefix: one that domain names cannot hold.
+pub const PREFIX_END: char = '.';
+
 /// A validated domain name.
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Domain(String);
@@ -61,14 +64,28 @@ impl Domain {
     }
 
     /// File-name prefix of every iceoryx2 resource of this domain (shared memory in `/dev/shm` included).
+    ///
+    /// It ends in [`PREFIX_END`], which no domain name holds, so one domain's prefix is never the start of
+    /// another's (`x` and `x_y`): a file starts with it exactly when it is this domain's.
     pub fn prefix(&self) -> String {
-        format!("wit_{}_", self.0)
+        format!("wit_{}{PREFIX_END}", self.0)
+    }
+
+    /// Whether the file `name` (in `/dev/shm` or the domain's root) is one of this domain's iceoryx2 files.
+    pub fn owns_file(&self, name: &str) -> bool {
+        name.starts_with(&self.prefix())
     }
 
     /// Root directory of iceoryx2's node and service files for this domain, and of the daemon's snapshot.
     pub fn root(&self) -> PathBuf {
         PathBuf::from("/tmp/whatisthis").join(&self.0)
     }
+}
+
+/// The domain whose iceoryx2 file `name` is (the reverse of [`Domain::prefix`]), if it is one of ours.
+pub fn domain_of_file(name: &str) -> Option<Domain> {
+    let (domain, _) = name.strip_prefix("wit_")?.split_once(PREFIX_END)?;
+    Domain::new(domain).ok()
 }
 
 impl fmt::Display for Domain {
@@ -92,7 +109,19 @@ mod tests {
     #[test]
     fn prefix_and_root_carry_the_name() {
         let d = Domain::new("t1").unwrap();
-        assert_eq!(d.prefix(), "wit_t1_");
+        assert_eq!(d.prefix(), "wit_t1.");
         assert!(d.root().ends_with("t1"));
+    }
+
+    #[test]
+    fn a_domain_never_owns_the_files_of_a_domain_its_name_starts() {
+        let x = Domain::new("x").unwrap();
+        let x_y = Domain::new("x_y").unwrap();
+        let file_of = |d: &Domain| format!("{}0354a209_1581.data", d.prefix());
+        assert!(x.owns_file(&file_of(&x)));
+        assert!(!x.owns_file(&file_of(&x_y)));
+        assert!(!x_y.owns_file(&file_of(&x)));
+        assert_eq!(domain_of_file(&file_of(&x_y)), Some(x_y));
+        assert_eq!(domain_of_file("iox2_abc.data"), None);
     }
 }

@@ -11,6 +11,40 @@ use crate::value::{SmallValue, Value, ValueKind};
 /// Number of slots in the daemon's table: the most distinct keys a domain can hold.
 pub const MAX_ENTRIES: usize = 256;
 
+/// A write's priority or validity that cannot be honoured; refused where it enters (client library, CLI, daemon).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum WriteParamError {
+    /// NaN or infinite. The priority rule compares priorities, and NaN compares false with everything: an entry
+    /// holding it would refuse every later write.
+    #[error("priority {0} is not a finite number")]
+    Priority(f64),
+    /// Negative, NaN or infinite.
+    #[error(
+        "validity {0} s is not a finite number of seconds ≥ 0 (leave the validity out for no expiry)"
+    )]
+    Validity(f64),
+}
+
+/// Checks a write's priority: any finite number.
+pub fn check_priority(priority: f64) -> Result<f64, WriteParamError> {
+    if priority.is_finite() {
+        Ok(priority)
+    } else {
+        Err(WriteParamError::Priority(priority))
+    }
+}
+
+/// A write's validity as a request carries it: `None` (no expiry) is 0 ns, anything else at least 1 ns (see
+/// [`crate::clock::validity_secs_to_ns`]); negative or non-finite seconds are refused.
+pub fn validity_ns(validity: Option<f64>) -> Result<u64, WriteParamError> {
+    match validity {
+        None => Ok(0),
+        Some(secs) => {
+            crate::clock::validity_secs_to_ns(secs).ok_or(WriteParamError::Validity(secs))
+        }
+    }
+}
+
 /// Metadata of one entry, kept by the daemon.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
@@ -76,8 +110,11 @@ impl EntryHeader {
     }
 
     /// The paper's write rule: accepted if the entry is invalid or its priority is not above the new one.
+    ///
+    /// A held priority that is not a number (left by a daemon that took one before writes were checked) holds
+    /// nothing: otherwise it would refuse every write to the key for good.
     pub fn accepts(&self, priority: f64, now_ns: u64) -> bool {
-        !self.is_valid(now_ns) || self.priority <= priority
+        !self.is_valid(now_ns) || !self.priority.is_finite() || self.priority <= priority
     }
 
     /// Seconds of validity left at `now_ns`: `None` for no expiry, 0 once expired.
@@ -157,5 +194,22 @@ mod tests {
         assert!(h.accepts(1.0, 1_000));
         assert_eq!(h.validity_left(1_500), Some(0.0));
         assert_eq!(holding(1.0, 0).validity_left(9), None);
+    }
+
+    #[test]
+    fn a_held_nan_priority_does_not_lock_the_key() {
+        assert!(holding(f64::NAN, 0).accepts(0.5, 10));
+    }
+
+    #[test]
+    fn non_finite_priorities_and_validities_are_refused() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert!(check_priority(bad).is_err());
+            assert!(validity_ns(Some(bad)).is_err());
+        }
+        assert!(validity_ns(Some(-1.0)).is_err());
+        assert_eq!(check_priority(-3.0), Ok(-3.0));
+        assert_eq!(validity_ns(None), Ok(0));
+        assert_eq!(validity_ns(Some(1e-12)), Ok(1));
     }
 }

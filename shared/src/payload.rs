@@ -57,10 +57,80 @@ impl FrameHeader {
         }
     }
 
-    /// Bytes of pixels the header describes.
-    pub fn byte_len(&self) -> usize {
-        self.width as usize * self.height as usize * 3
+    /// Bytes of pixels the header describes; `None` when `width × height × 3` does not fit a `usize` (a header
+    /// no camera wrote: it comes from shared memory, so any process may have put anything there).
+    pub fn checked_byte_len(&self) -> Option<usize> {
+        (self.width as usize)
+            .checked_mul(self.height as usize)?
+            .checked_mul(3)
     }
+
+    /// Bytes of pixels the header describes, `usize::MAX` when that does not fit (no sample is that long, so a
+    /// comparison with the sample's length still fails). Prefer [`FrameHeader::check`].
+    pub fn byte_len(&self) -> usize {
+        self.checked_byte_len().unwrap_or(usize::MAX)
+    }
+
+    /// Checks the header against the `data_len` pixel bytes that came with it; the byte count when they agree.
+    pub fn check(&self, data_len: usize) -> Result<usize, FrameHeaderError> {
+        let (width, height) = (self.width, self.height);
+        if self.format != PIXEL_RGB8 {
+            return Err(FrameHeaderError::Format(self.format));
+        }
+        if width == 0 || height == 0 {
+            return Err(FrameHeaderError::Empty { width, height });
+        }
+        let expected = self
+            .checked_byte_len()
+            .ok_or(FrameHeaderError::TooLarge { width, height })?;
+        if expected != data_len {
+            return Err(FrameHeaderError::Mismatch {
+                width,
+                height,
+                expected,
+                actual: data_len,
+            });
+        }
+        Ok(expected)
+    }
+}
+
+/// Why a frame's header does not describe the pixels that came with it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum FrameHeaderError {
+    /// The pixel format is not [`PIXEL_RGB8`].
+    #[error("frame header: pixel format {0} is not RGB8")]
+    Format(u32),
+    /// No pixels at all.
+    #[error("frame header: a {width}×{height} frame has no pixels")]
+    Empty {
+        /// Width in the header.
+        width: u32,
+        /// Height in the header.
+        height: u32,
+    },
+    /// `width × height × 3` does not fit in memory's address range.
+    #[error("frame header: {width}×{height} pixels is more than any memory holds")]
+    TooLarge {
+        /// Width in the header.
+        width: u32,
+        /// Height in the header.
+        height: u32,
+    },
+    /// The header's size disagrees with the sample's.
+    #[error(
+        "frame header: {width}×{height} RGB is {expected} bytes, but the sample holds {actual}"
+    )]
+    Mismatch {
+        /// Width in the header.
+        width: u32,
+        /// Height in the header.
+        height: u32,
+        /// Bytes the header describes.
+        expected: usize,
+        /// Bytes in the sample.
+        actual: usize,
+    },
 }
 
 /// Header of a feature vector; `dim` f32 values follow as the slice.
@@ -176,5 +246,35 @@ impl PayloadType for Audio {
     }
     fn tag_mut(h: &mut AudioHeader) -> &mut PayloadTag {
         &mut h.tag
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_huge_frame_header_is_an_error_not_an_overflow() {
+        let h = FrameHeader::rgb(u32::MAX, u32::MAX, 1, 0);
+        assert_eq!(h.checked_byte_len(), None);
+        assert_eq!(h.byte_len(), usize::MAX);
+        assert!(matches!(
+            h.check(12),
+            Err(FrameHeaderError::TooLarge { .. })
+        ));
+    }
+
+    #[test]
+    fn a_frame_header_must_match_its_sample() {
+        let h = FrameHeader::rgb(4, 2, 1, 0);
+        assert_eq!(h.check(24), Ok(24));
+        assert!(matches!(
+            h.check(23),
+            Err(FrameHeaderError::Mismatch { .. })
+        ));
+        assert!(matches!(
+            FrameHeader::rgb(0, 2, 1, 0).check(0),
+            Err(FrameHeaderError::Empty { .. })
+        ));
     }
 }

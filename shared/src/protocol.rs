@@ -99,6 +99,8 @@ pub enum Outcome {
     TableFull = 4,
     /// The request was malformed (bad key bytes, unknown op or kind).
     BadRequest = 5,
+    /// The priority is not a finite number.
+    BadPriority = 6,
 }
 
 impl Outcome {
@@ -110,6 +112,7 @@ impl Outcome {
             2 => Self::WrongType,
             3 => Self::TooLarge,
             4 => Self::TableFull,
+            6 => Self::BadPriority,
             _ => Self::BadRequest,
         }
     }

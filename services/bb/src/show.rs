@@ -1,8 +1,10 @@
 //! How `bb` shows entries: a table for people, JSON for machines, and summaries for payloads.
 
 use std::fmt::Write;
+use std::time::{Duration, Instant};
 
-use blackboard::Space;
+use blackboard::{PayloadView, Space};
+use shared::payload::PayloadType;
 use shared::value::ValueKind;
 use shared::{clock, Audio, EntrySlot, Features, Frame};
 
@@ -111,66 +113,84 @@ fn first_f32(xs: &[f32], n: usize) -> String {
     format!("[{}{more}]", parts.join(", "))
 }
 
+/// How long `bb` waits for the current sample of a payload key to reach its fresh subscriber. A subscriber
+/// made now receives nothing until the writer's next publish (iceoryx2 hands a new subscriber its history then),
+/// so the current sample is in hand at the next accepted write: a frame period, well under this.
+const REACH_WAIT: Duration = Duration::from_secs(1);
+
+/// The current sample of `key` described by `describe`; `None` if it did not arrive within [`REACH_WAIT`] (its
+/// writer is gone, or writes nothing more).
+fn current_sample<P: PayloadType>(
+    space: &Space,
+    key: &str,
+    describe: impl Fn(&PayloadView<'_, P>) -> String,
+) -> anyhow::Result<Option<String>> {
+    let trigger = space.trigger(key)?;
+    let mut reader = space.payload_reader::<P>(key)?;
+    let until = Instant::now() + REACH_WAIT;
+    loop {
+        if let Some(view) = reader.latest()? {
+            return Ok(Some(describe(&view)));
+        }
+        let left = until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        // Woken by the next accepted write; the short slice also covers a sample that came before the wait began.
+        trigger.wait(left.min(Duration::from_millis(50)))?;
+    }
+}
+
 /// One line describing the current payload of `key` — never its raw bytes.
 pub fn payload_summary(space: &Space, key: &str, kind: ValueKind) -> anyhow::Result<String> {
-    let now = clock::now_ns();
-    let age_ms = |ns: u64| now.saturating_sub(ns) as f64 / 1e6;
+    // Ages are taken when the sample is in hand, after the wait for it.
+    let age_ms = |ns: u64| clock::now_ns().saturating_sub(ns) as f64 / 1e6;
+    let gone = |what: &str| format!("{what} (current sample not reachable: its writer is gone)");
     let text = match kind {
-        ValueKind::Frame => {
-            let mut r = space.payload_reader::<Frame>(key)?;
-            match r.latest()? {
-                Some(v) => {
-                    let h = v.header();
-                    format!(
-                        "frame {}x{} rgb, {} bytes, seq {} (camera frame {}), captured {:.1} ms ago, first {}",
-                        h.width,
-                        h.height,
-                        v.data().len(),
-                        h.tag.seq,
-                        h.frame_seq,
-                        age_ms(h.captured_ns),
-                        first(v.data(), 6)
-                    )
-                }
-                None => "frame (current sample not reachable: its writer is gone)".into(),
+        ValueKind::Frame => current_sample::<Frame>(space, key, |v| {
+            let h = v.header();
+            // The header comes from the writer's shared memory: a wrong one is reported, never trusted.
+            if let Err(e) = h.check(v.data().len()) {
+                return format!("frame with an inconsistent header, seq {}: {e}", h.tag.seq);
             }
-        }
-        ValueKind::Features => {
-            let mut r = space.payload_reader::<Features>(key)?;
-            match r.latest()? {
-                Some(v) => {
-                    let h = v.header();
-                    format!(
-                        "features dim {} model {}, seq {}, from frame {} ({:.1} ms after capture), first {}",
-                        h.dim,
-                        h.model.as_str(),
-                        h.tag.seq,
-                        h.frame_seq,
-                        h.tag.written_ns.saturating_sub(h.frame_captured_ns) as f64 / 1e6,
-                        first_f32(v.data(), 6)
-                    )
-                }
-                None => "features (current sample not reachable: its writer is gone)".into(),
-            }
-        }
-        ValueKind::Audio => {
-            let mut r = space.payload_reader::<Audio>(key)?;
-            match r.latest()? {
-                Some(v) => {
-                    let h = v.header();
-                    let secs = v.data().len() as f64 / h.sample_rate.max(1) as f64;
-                    format!(
-                        "audio {:.2} s at {} Hz, {} samples, seq {}, ended {:.1} ms ago",
-                        secs,
-                        h.sample_rate,
-                        v.data().len(),
-                        h.tag.seq,
-                        age_ms(h.end_ns)
-                    )
-                }
-                None => "audio (current sample not reachable: its writer is gone)".into(),
-            }
-        }
+            format!(
+                "frame {}x{} rgb, {} bytes, seq {} (camera frame {}), captured {:.1} ms ago, first {}",
+                h.width,
+                h.height,
+                v.data().len(),
+                h.tag.seq,
+                h.frame_seq,
+                age_ms(h.captured_ns),
+                first(v.data(), 6)
+            )
+        })?
+        .unwrap_or_else(|| gone("frame")),
+        ValueKind::Features => current_sample::<Features>(space, key, |v| {
+            let h = v.header();
+            format!(
+                "features dim {} model {}, seq {}, from frame {} ({:.1} ms after capture), first {}",
+                h.dim,
+                h.model.as_str(),
+                h.tag.seq,
+                h.frame_seq,
+                h.tag.written_ns.saturating_sub(h.frame_captured_ns) as f64 / 1e6,
+                first_f32(v.data(), 6)
+            )
+        })?
+        .unwrap_or_else(|| gone("features")),
+        ValueKind::Audio => current_sample::<Audio>(space, key, |v| {
+            let h = v.header();
+            let secs = v.data().len() as f64 / h.sample_rate.max(1) as f64;
+            format!(
+                "audio {:.2} s at {} Hz, {} samples, seq {}, ended {:.1} ms ago",
+                secs,
+                h.sample_rate,
+                v.data().len(),
+                h.tag.seq,
+                age_ms(h.end_ns)
+            )
+        })?
+        .unwrap_or_else(|| gone("audio")),
         _ => "not a payload".into(),
     };
     Ok(text)

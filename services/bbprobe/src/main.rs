@@ -31,10 +31,10 @@ enum Command {
     Hammer {
         #[arg(long)]
         key: String,
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = finite)]
         priority: f64,
         /// Validity of each write in seconds (default: none).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = non_negative_secs)]
         validity: Option<f64>,
         #[arg(long)]
         count: u64,
@@ -82,6 +82,20 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
     },
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() => Ok(x),
+        _ => Err(format!("{s:?} is not a finite number")),
+    }
+}
+
+fn non_negative_secs(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a finite number of seconds ≥ 0")),
+    }
 }
 
 fn main() {
