@@ -490,7 +490,11 @@ fn a_memory_file_is_per_domain_and_locked() {
         .wait_with_output()
         .expect("the second controller ends");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_ne!(out.status.code(), Some(0), "{stderr}");
+    assert_eq!(
+        out.status.code(),
+        Some(78),
+        "a configuration error (EX_CONFIG): {stderr}"
+    );
     assert!(
         stderr.contains(&format!(
             "is in use by another controller (pid {})",

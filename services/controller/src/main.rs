@@ -8,7 +8,11 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, ValueEnum};
 use controller::{Agent, Dialogue, Loaded, RobotVoice, VoiceChoice};
-use memory::{CosineConfig, MemoryConfig, MemoryStore, PaperConfig};
+use memory::{CosineConfig, MemoryConfig, MemoryStore, PaperConfig, StoreError};
+
+/// The exit code of a controller that cannot run as configured (its memory file held by another one): the
+/// supervisor reports it as failed with the reason instead of restarting it (sysexits' `EX_CONFIG`).
+const CONFIG_EXIT: u8 = 78;
 
 /// Which association memory to use.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -52,7 +56,16 @@ fn main() -> ExitCode {
         Err(e) => {
             tracing::error!("{e:#}");
             eprintln!("controller: {e:#}");
-            ExitCode::FAILURE
+            // Another controller on the same memory file: starting again cannot help until the configuration
+            // changes, which the supervisor reads from this exit code (sysexits' EX_CONFIG).
+            let in_use = e
+                .downcast_ref::<StoreError>()
+                .is_some_and(|e| matches!(e, StoreError::InUse { .. }));
+            if in_use {
+                ExitCode::from(CONFIG_EXIT)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }
