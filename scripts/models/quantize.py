@@ -16,13 +16,21 @@ network, where a dynamic quantiser would leave every Conv in float. ONNX Runtime
 QLinearConv kernels (VNNI where the CPU has it).
 
 The model's input and outputs stay float32 with the same names (`input_image` -> the --output tensor). A
-self-check compares that output of both models with onnxruntime on a fixed random input and on every photo (and
-crop): the cosine to fp32 must be at least --min-cosine (default 0.98) for each, or the file is not written.
+self-check compares that output of both models with onnxruntime, on this machine's kernels, on every photo (and
+crop): the cosine to fp32 must be at least --min-cosine (default 0.98) for each, or the file is not written. A
+fixed random input is compared too and printed, as information only: noise is not what the model will see, and
+on CPUs without VNNI its activations saturate the u8·s8 kernels long before a photo's do.
+
+Either way the verdict is written beside --out as OUT.check.json ({"passed", "worst_cosine", "worst_input",
+"bound", "vnni"}: whether the CPU had VNNI), which the vision crate reads to decide whether the int8 engine is
+available here. Exit status: 0 passed, 3 the check failed (the model is unusable on this CPU, nothing else is
+wrong), 1 any other error.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -65,6 +73,28 @@ def photos(images: str | None, mean: np.ndarray, std: np.ndarray, crops: bool) -
             out.append((f"{name} crop {i}", tensor(crop)))
             out.append((f"{name} crop {i} mirrored", tensor(crop.transpose(Image.FLIP_LEFT_RIGHT))))
     return out
+
+
+def cpu_has_vnni() -> bool:
+    """Whether this CPU (not a masked view of it) has int8 dot-product instructions: the kernels the check ran."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return any(f in flags for f in ("avx512_vnni", "avx_vnni", "amx_int8"))
+
+
+def write_check(out: str, passed: bool, worst: tuple[float, str], bound: float) -> None:
+    """OUT.check.json, written atomically."""
+    path = out + ".check.json"
+    verdict = {"passed": passed, "worst_cosine": round(worst[0], 6), "worst_input": worst[1], "bound": bound,
+               "vnni": cpu_has_vnni()}
+    fd, tmp = tempfile.mkstemp(prefix=".check-", dir=os.path.dirname(os.path.abspath(path)))
+    with os.fdopen(fd, "w") as f:
+        json.dump(verdict, f)
+        f.write("\n")
+    os.replace(tmp, path)
 
 
 def session(path: str) -> ort.InferenceSession:
@@ -133,18 +163,29 @@ def main() -> int:
                   "images)", file=sys.stderr)
             quantize_static_qdq(args.src, tmp, [x for name, x in checks if name != "random"], work)
         fp32, int8 = session(args.src), session(tmp)
-        worst = (1.0, "")
+        worst, noise = (1.0, ""), None
         for name, x in checks:
             a = fp32.run([args.output], {"input_image": x})[0][0]
             b = int8.run([args.output], {"input_image": x})[0][0]
             cos = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
-            worst = min(worst, (cos, name))
-        print(f"{tag}: cosine(int8, fp32) over {len(checks)} inputs: worst {worst[0]:.4f} ({worst[1]})",
-              file=sys.stderr)
-        if worst[0] < args.min_cosine:
-            print(f"{tag}: worst cosine {worst[0]:.4f} < {args.min_cosine}; not writing {args.out}", file=sys.stderr)
+            if name == "random":
+                noise = cos
+            else:
+                worst = min(worst, (cos, name))
+        if worst[1] == "":
+            print(f"{tag}: no photos to check against (--images)", file=sys.stderr)
             return 1
+        print(f"{tag}: cosine(int8, fp32) over {len(checks) - 1} photos: worst {worst[0]:.4f} ({worst[1]}); "
+              f"random input (information only): {noise:.4f}", file=sys.stderr)
+        if worst[0] < args.min_cosine:
+            write_check(args.out, False, worst, args.min_cosine)
+            if os.path.exists(args.out):
+                os.remove(args.out)
+            print(f"{tag}: worst cosine {worst[0]:.4f} < {args.min_cosine} on this CPU; not writing {args.out}",
+                  file=sys.stderr)
+            return 3
         os.replace(tmp, args.out)
+        write_check(args.out, True, worst, args.min_cosine)
     print(f"{tag}: wrote {args.out} ({os.path.getsize(args.out):,} bytes)", file=sys.stderr)
     return 0
 

@@ -12,7 +12,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use clap::{Parser, ValueEnum};
 use serde::Serialize;
-use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, Optimization, RgbImage};
+use vision::{
+    Embedder, EmbedderOptions, Execution, FeatureSelect, ModelRegistry, Optimization, RgbImage,
+};
 
 /// Print one feature vector per image as a JSON line: {"path", "model", "feature", "dim", "values"}.
 ///
@@ -22,7 +24,8 @@ use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, Optimizati
 #[command(name = "embed", version)]
 struct Args {
     /// Model to use: a built-in (`dinov2-s14`, `dinov2-s14-int8`, `dinov2-s14-bf16`, `efficientnet-lite0`,
-    /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`) or one defined in --model-config.
+    /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`) or one defined in --model-config, optionally with
+    /// `@ENGINE` (`auto`, `cpu`, `cpu-int8`, `openvino-bf16`, `openvino-f32`); the built-ins' own engine is `auto`.
     /// Default: dinov2-s14, or the only model of --model-config.
     #[arg(long)]
     model: Option<String>,
@@ -63,6 +66,11 @@ struct Args {
     /// Keep the graph's batch dimension dynamic instead of fixing it to 1 (for measuring).
     #[arg(long)]
     dynamic_batch: bool,
+
+    /// Instead of embedding, print for every model (the built-ins and --model-config's) which engines this
+    /// machine offers, why the others are not, and which one `auto` takes (each is loaded to find out).
+    #[arg(long, conflicts_with_all = ["bench", "images"])]
+    engines: bool,
 
     /// Image files (PNG, JPEG, BMP, GIF, TIFF, WebP, PNM, TGA).
     #[arg(value_name = "IMAGE")]
@@ -110,6 +118,9 @@ fn main() -> ExitCode {
 
 /// Returns whether every image was embedded.
 fn run(args: Args) -> anyhow::Result<bool> {
+    if args.engines {
+        return engines(&args);
+    }
     let mut embedder = load(&args)?;
     if let Some(n) = args.bench {
         bench(&mut embedder, &args, n)?;
@@ -144,8 +155,68 @@ fn run(args: Args) -> anyhow::Result<bool> {
     Ok(all_ok)
 }
 
-fn load(args: &Args) -> anyhow::Result<Embedder> {
-    let (registry, only) = match &args.model_config {
+/// The table of `--engines`; returns whether every model has an engine that loads.
+///
+/// Models whose own engine is `auto` get a row per engine (an engine that passes the cheap checks is loaded, to
+/// tell "available" from "fails to load") and one for `auto`'s choice; a model that pins its engine gets one row.
+fn engines(args: &Args) -> anyhow::Result<bool> {
+    let (registry, _) = registry(args)?;
+    let cpu = vision::CpuFeatures::detect();
+    let options = embedder_options(args);
+    println!("CPU: {}", cpu.summary());
+    println!(
+        "{:<26} {:<14} {:<11} why not / what auto took",
+        "model", "engine", "here"
+    );
+    let row = |model: &str, engine: &str, here: &str, why: &str| {
+        println!("{model:<26} {engine:<14} {here:<11} {why}");
+    };
+    let mut all_ok = true;
+    for spec in registry.specs() {
+        let engines: Vec<Execution> = match spec.execution {
+            Execution::Auto => Execution::ALL
+                .into_iter()
+                .filter(|e| *e != Execution::Auto)
+                .filter(|e| *e != Execution::CpuInt8 || spec.int8_path.is_some())
+                .collect(),
+            pinned => vec![pinned],
+        };
+        for engine in engines {
+            let pinned = spec.clone().with_engine(engine);
+            match vision::engine::availability(&pinned, engine, &cpu) {
+                Err(reason) => row(&spec.name, &engine.to_string(), "no", &reason),
+                Ok(()) => match Embedder::load(pinned, &options) {
+                    Ok(_) => row(&spec.name, &engine.to_string(), "available", ""),
+                    Err(e) => row(
+                        &spec.name,
+                        &engine.to_string(),
+                        "no",
+                        &format!("fails to load: {e}"),
+                    ),
+                },
+            }
+        }
+        if spec.execution != Execution::Auto {
+            continue;
+        }
+        match Embedder::load(spec.clone(), &options) {
+            Ok(embedder) => {
+                let choice = embedder.engine_choice();
+                let took = format!("→ {}", choice.engine);
+                row(&spec.name, "auto", &took, &choice.to_string());
+            }
+            Err(e) => {
+                all_ok = false;
+                row(&spec.name, "auto", "fails", &e.to_string());
+            }
+        }
+    }
+    Ok(all_ok)
+}
+
+/// The built-in models plus --model-config's, and the config's model when it defines exactly one.
+fn registry(args: &Args) -> anyhow::Result<(ModelRegistry, Option<String>)> {
+    Ok(match &args.model_config {
         Some(path) => {
             let mut registry = ModelRegistry::builtin();
             let text = std::fs::read_to_string(path)
@@ -160,17 +231,11 @@ fn load(args: &Args) -> anyhow::Result<Embedder> {
             (registry, only)
         }
         None => (ModelRegistry::builtin(), None),
-    };
-    let name = args
-        .model
-        .clone()
-        .or(only)
-        .unwrap_or_else(|| vision::DEFAULT_MODEL.to_owned());
-    let mut spec = registry.get(&name)?.clone();
-    if let Some(feature) = args.feature {
-        spec = spec.with_feature(feature);
-    }
-    let options = EmbedderOptions {
+    })
+}
+
+fn embedder_options(args: &Args) -> EmbedderOptions {
+    EmbedderOptions {
         threads: args.threads,
         optimization: match args.opt_level {
             OptLevel::Disable => Optimization::Disable,
@@ -183,8 +248,21 @@ fn load(args: &Args) -> anyhow::Result<Embedder> {
         runtime_library: args.ort_library.clone(),
         batch: if args.dynamic_batch { None } else { Some(1) },
         ..EmbedderOptions::default()
-    };
-    Ok(Embedder::load(spec, &options)?)
+    }
+}
+
+fn load(args: &Args) -> anyhow::Result<Embedder> {
+    let (registry, only) = registry(args)?;
+    let name = args
+        .model
+        .clone()
+        .or(only)
+        .unwrap_or_else(|| vision::DEFAULT_MODEL.to_owned());
+    let mut spec = registry.select(&name)?;
+    if let Some(feature) = args.feature {
+        spec = spec.with_feature(feature);
+    }
+    Ok(Embedder::load(spec, &embedder_options(args))?)
 }
 
 fn bench(embedder: &mut Embedder, args: &Args, n: usize) -> anyhow::Result<()> {
@@ -210,10 +288,11 @@ fn bench(embedder: &mut Embedder, args: &Args, n: usize) -> anyhow::Result<()> {
     }
     let (pre, model) = (Stats::of(&mut pre_ms), Stats::of(&mut model_ms));
     println!(
-        "model={} feature={} threads={} opt={:?} spin={} mem_pattern={} dynamic_batch={} runs={n} input={source}\n  \
+        "model={} engine={} feature={} threads={} opt={:?} spin={} mem_pattern={} dynamic_batch={} runs={n} input={source}\n  \
          preprocess ms: mean {:.3} p50 {:.3} p99 {:.3}\n  \
          model call ms: mean {:.2} p50 {:.2} p99 {:.2} min {:.2}  ({:.1} frames/s)",
         embedder.spec().name,
+        embedder.spec().execution,
         embedder.spec().feature,
         args.threads,
         args.opt_level,

@@ -1,8 +1,8 @@
 //! Feature vectors of image files through the `vision` crate (the agent's own code), computed once and cached.
 //!
 //! One file per (image, model, feature choice): `CACHE/<model>/<feature>/<hash>.f32`. The hash covers the
-//! image file's content (SHA-256) and size, the model file's size and modification time and the whole model
-//! spec (preprocessing included), so a changed image, model or setting is computed again, while a data set that
+//! image file's content (SHA-256) and size, the model file's size and modification time, the engine that runs
+//! it here and the whole model spec (preprocessing included), so a changed image, model or setting is computed again, while a data set that
 //! was copied, moved or unpacked again (new paths, new modification times) is still found. The file repeats the
 //! text that was hashed, so a hash collision of the file name reads as a miss, never as another image's
 //! feature.
@@ -22,6 +22,9 @@ const MAGIC: &[u8; 8] = b"WITFEAT1";
 /// Features of one model and feature choice, from the cache or the model.
 pub struct FeatureSource {
     spec: ModelSpec,
+    /// The engine `auto` takes on this CPU: bf16 features differ from fp32 ones by rounding, so it is part of
+    /// the key. (A load that falls back further, which is rare, writes under this key all the same.)
+    engine: vision::Execution,
     dir: PathBuf,
     model_stamp: String,
     embedder: Option<Embedder>,
@@ -39,8 +42,10 @@ impl FeatureSource {
         let dir = cache_root
             .join(sanitize(&spec.name))
             .join(sanitize(&spec.feature.to_string()));
-        let path = spec.resolved_path();
+        let engine = vision::engine::preferred(&spec, &vision::CpuFeatures::detect());
+        let path = spec.clone().with_engine(engine).resolved_path();
         let mut source = FeatureSource {
+            engine,
             model_stamp: String::new(),
             dir,
             embedder: None,
@@ -200,9 +205,10 @@ impl FeatureSource {
         let digest = Sha256::digest(&bytes);
         let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
         Some(format!(
-            "sha256:{hex}|{}|{}|{}|{}",
+            "sha256:{hex}|{}|{}|{}|{}|{}",
             bytes.len(),
             self.spec.name,
+            self.engine,
             self.model_stamp,
             format_args!("{:?}", self.spec),
         ))

@@ -113,7 +113,7 @@ pub fn evaluate(args: &Args) -> Result<Evaluation> {
         skipped: Vec::new(),
     };
     for model in &args.models {
-        let base = registry.get(model)?.clone();
+        let base = registry.select(model)?;
         for &feature in &args.features {
             if feature.uses_tokens() && base.tokens_output.is_none() {
                 let why = format!(

@@ -79,7 +79,7 @@ pub fn load_embedder(options: &PerceptionOptions) -> Result<Embedder, Perception
         Some(path) => ModelRegistry::with_file(path)?,
         None => ModelRegistry::builtin(),
     };
-    let mut spec = registry.get(&options.model)?.clone();
+    let mut spec = registry.select(&options.model)?;
     if let Some(feature) = options.feature {
         spec = spec.with_feature(feature);
     }

@@ -157,6 +157,9 @@ fn bench(args: &Args, embedder: &mut vision::Embedder, n: usize) -> anyhow::Resu
         "{}",
         serde_json::json!({
             "model": embedder.spec().name,
+            "engine": embedder.spec().execution.to_string(),
+            "engine_choice": embedder.engine_choice().to_string(),
+            "file": embedder.spec().resolved_path(),
             "dim": embedder.dim(),
             "threads": args.threads,
             "batch": 1,

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
 use ort::value::TensorRef;
 
+use crate::engine::{CpuFeatures, EngineChoice};
 use crate::error::{Result, VisionError};
 pub use crate::graph::select_features;
 use crate::graph::{build_session, check_model_file, check_signature};
@@ -131,13 +132,81 @@ pub struct Embedder {
     run_options: RunOptions<HasSelectedOutputs>,
     /// `Some(n)` when the graph's batch dimension is fixed.
     fixed_batch: Option<usize>,
+    /// Which engine runs it, and why that one.
+    choice: EngineChoice,
 }
 
 impl Embedder {
-    /// Loads the model of `spec`, checks its input and output against the spec (names, shapes, feature
-    /// dimension — the last with one warm-up run) and prepares the buffers.
+    /// Loads the model of `spec` on its engine, checks its input and output against the spec (names, shapes,
+    /// feature dimension — the last with one warm-up run) and prepares the buffers.
+    ///
+    /// With [`Execution::Auto`] the engines of [`crate::engine::plan`] are tried in order: one this machine cannot
+    /// run, or that fails to load, is passed over, down to `cpu`, whose failure is the error. An engine asked for
+    /// by name that cannot run here is [`VisionError::EngineUnavailable`]. The choice and its reasons are logged
+    /// once, in the "loaded vision model" line, and kept in [`Self::engine_choice`].
     pub fn load(spec: ModelSpec, options: &EmbedderOptions) -> Result<Self> {
         spec.validate()?;
+        let cpu = CpuFeatures::detect();
+        let mut choice = EngineChoice {
+            engine: spec.execution,
+            by_auto: spec.execution == Execution::Auto,
+            passed_over: Vec::new(),
+            cpu: cpu.summary(),
+        };
+        let mut embedder = if choice.by_auto {
+            let mut loaded = None;
+            for engine in crate::engine::candidates(&spec) {
+                if let Err(reason) = crate::engine::availability(&spec, engine, &cpu) {
+                    choice.passed_over.push((engine, reason));
+                    continue;
+                }
+                match Self::load_engine(spec.clone().with_engine(engine), options) {
+                    Ok(embedder) => {
+                        loaded = Some(embedder);
+                        break;
+                    }
+                    // `cpu` is the last resort: its error is the model's (missing, corrupt, wrong shape).
+                    Err(e) if engine != Execution::Cpu => {
+                        choice
+                            .passed_over
+                            .push((engine, format!("it failed to load: {e}")));
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+            // The candidates end with `cpu`, which either loads or returns its error above.
+            loaded.ok_or_else(|| VisionError::EngineUnavailable {
+                model: spec.name.clone(),
+                engine: Execution::Cpu,
+                reason: "no engine loaded".to_owned(),
+                cpu: cpu.summary(),
+            })?
+        } else {
+            if let Err(reason) = crate::engine::availability(&spec, spec.execution, &cpu) {
+                return Err(VisionError::EngineUnavailable {
+                    model: spec.name.clone(),
+                    engine: spec.execution,
+                    reason,
+                    cpu: cpu.summary(),
+                });
+            }
+            Self::load_engine(spec, options)?
+        };
+        choice.engine = embedder.spec.execution;
+        tracing::info!(
+            model = %embedder.spec.name,
+            path = %embedder.spec.resolved_path().display(),
+            dim = embedder.spec.dim,
+            feature = %embedder.spec.feature,
+            threads = options.threads,
+            "loaded vision model: {choice}"
+        );
+        embedder.choice = choice;
+        Ok(embedder)
+    }
+
+    /// What [`Self::load`] does for one concrete engine (the spec's `execution` is not `auto`).
+    fn load_engine(spec: ModelSpec, options: &EmbedderOptions) -> Result<Self> {
         let path = spec.resolved_path();
         check_model_file(&spec, &path)?;
         let environment = crate::runtime::environment(options.runtime_library.as_deref())?;
@@ -266,6 +335,12 @@ impl Embedder {
             .with_outputs(OutputSelector::no_default().with(spec.selected_output()));
         let preprocessor = Preprocessor::new(&spec)?;
         let input = vec![0.0; preprocessor.input_len()];
+        let choice = EngineChoice {
+            engine: spec.execution,
+            by_auto: false,
+            passed_over: Vec::new(),
+            cpu: String::new(),
+        };
         let mut embedder = Embedder {
             spec,
             session,
@@ -273,17 +348,9 @@ impl Embedder {
             input,
             run_options,
             fixed_batch,
+            choice,
         };
         embedder.warm_up()?;
-        tracing::info!(
-            model = %embedder.spec.name,
-            path = %path.display(),
-            dim = embedder.spec.dim,
-            feature = %embedder.spec.feature,
-            execution = %embedder.spec.execution,
-            threads = options.threads,
-            "loaded vision model"
-        );
         Ok(embedder)
     }
 
@@ -302,9 +369,14 @@ impl Embedder {
             })
     }
 
-    /// The spec this embedder was loaded from.
+    /// The spec this embedder was loaded from, its `execution` the engine that runs it (never `auto`).
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
+    }
+
+    /// Which engine runs the model and why that one.
+    pub fn engine_choice(&self) -> &EngineChoice {
+        &self.choice
     }
 
     /// Length of every feature vector.

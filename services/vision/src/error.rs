@@ -43,6 +43,22 @@ pub enum VisionError {
         /// What ONNX Runtime or the plugin said.
         message: String,
     },
+    /// The model asks for an engine by name that this machine cannot run (not a fault of the model file).
+    #[error(
+        "model `{model}`: engine `{engine}` cannot run on this machine: {reason} (CPU: {cpu}) — ask for engine `auto` \
+         instead (`--model {model}@auto`, or execution = \"auto\" in the model config), which falls back to \
+         one that runs here"
+    )]
+    EngineUnavailable {
+        /// Name of the model spec.
+        model: String,
+        /// The engine asked for.
+        engine: crate::spec::Execution,
+        /// Why it cannot run here.
+        reason: String,
+        /// The CPU's features as the selection saw them.
+        cpu: String,
+    },
     /// The model file does not exist.
     #[error("model `{model}`: file {path} not found — run `{FETCH_SCRIPT}`, or fix `path` in the model config")]
     ModelMissing {

@@ -9,7 +9,8 @@
 //!
 //! ```no_run
 //! # fn main() -> Result<(), vision::VisionError> {
-//! let spec = vision::ModelRegistry::builtin().get("dinov2-s14")?.clone();
+//! // `auto` (the default) picks the fastest engine this CPU runs accurately: bf16 on AMX, else fp32.
+//! let spec = vision::ModelRegistry::builtin().select("dinov2-s14")?;
 //! let mut embedder = vision::Embedder::load(spec, &vision::EmbedderOptions::default())?;
 //! let frame = vec![0u8; 640 * 480 * 3];
 //! let feature: Vec<f32> = embedder.embed_rgb(&frame, 640, 480)?;
@@ -26,6 +27,7 @@
 //! wrong dimension and unreadable images are [`VisionError`]s.
 
 pub mod embedder;
+pub mod engine;
 pub mod error;
 mod graph;
 mod optimized;
@@ -35,6 +37,7 @@ pub mod runtime;
 pub mod spec;
 
 pub use embedder::{Embedder, EmbedderOptions, Optimization, RgbFrame, RgbImage};
+pub use engine::{CpuFeatures, EngineChoice};
 pub use error::{Result, VisionError, FETCH_SCRIPT};
 pub use preprocess::{Preprocessor, SourceWindow};
 pub use registry::ModelRegistry;

@@ -98,6 +98,28 @@ impl ModelRegistry {
             })
     }
 
+    /// The spec a selector names: `NAME` (the model with its own engine, `auto` for the built-ins) or
+    /// `NAME@ENGINE` (the same model run by `cpu`, `cpu-int8`, `openvino-bf16`, `openvino-f32` or `auto`).
+    pub fn select(&self, selector: &str) -> Result<ModelSpec> {
+        let (name, engine) = match selector.rsplit_once('@') {
+            Some((name, engine)) => {
+                let engine = engine.parse().map_err(|message| VisionError::InvalidSpec {
+                    model: name.to_owned(),
+                    message,
+                })?;
+                (name, Some(engine))
+            }
+            None => (selector, None),
+        };
+        let spec = self.get(name)?.clone();
+        let spec = match engine {
+            Some(engine) => spec.with_engine(engine),
+            None => spec,
+        };
+        spec.validate()?;
+        Ok(spec)
+    }
+
     /// Names of all known models.
     pub fn names(&self) -> Vec<&str> {
         self.specs.iter().map(|s| s.name.as_str()).collect()
@@ -168,9 +190,37 @@ mod tests {
             lite.resolved_path(),
             shared::paths::models_dir().join("elsewhere.onnx")
         );
-        assert_eq!(dino.execution, Execution::Cpu);
+        assert_eq!(dino.execution, Execution::Auto);
         assert_eq!(lite.execution, Execution::OpenvinoBf16);
         assert_eq!(registry.names().len(), 7);
+    }
+
+    #[test]
+    fn a_selector_may_name_the_engine() {
+        let registry = ModelRegistry::builtin();
+        assert_eq!(
+            registry.select("dinov2-s14").unwrap().execution,
+            Execution::Auto
+        );
+        let pinned = registry.select("dinov2-s14@openvino-bf16").unwrap();
+        assert_eq!(
+            (pinned.name.as_str(), pinned.execution),
+            ("dinov2-s14", Execution::OpenvinoBf16)
+        );
+        assert_eq!(
+            registry.select("dinov2-s14-bf16@auto").unwrap().execution,
+            Execution::Auto
+        );
+        let int8 = registry.select("efficientnet-lite0@cpu-int8").unwrap();
+        assert!(int8
+            .resolved_path()
+            .ends_with("efficientnet-lite0-int8.onnx"));
+        let err = registry.select("dinov2-s14@gpu").unwrap_err().to_string();
+        assert!(
+            err.contains("gpu") && err.contains("openvino-bf16"),
+            "{err}"
+        );
+        assert!(registry.select("nope@cpu").is_err());
     }
 
     #[test]

@@ -49,32 +49,69 @@ pub enum ResizeFilter {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Execution {
-    /// ONNX Runtime's own CPU kernels, in the model file's precision.
+    /// The fastest engine of the spec's [`ModelSpec::auto`] list that this machine can run and that loads, else
+    /// `cpu` (see [`crate::engine`]). The default everywhere: it never fails where `cpu` would run.
     #[default]
+    Auto,
+    /// ONNX Runtime's own CPU kernels on the model file, in its precision (float32 for the built-ins).
     Cpu,
-    /// OpenVINO's CPU plugin through ONNX Runtime's OpenVINO execution provider, computing in bfloat16 where the
-    /// CPU has bf16 instructions (AMX, AVX-512 BF16), in float32 elsewhere. Same file and outputs; the features
-    /// differ from float32 by rounding only (cosine ≥ 0.999 on the sample photos), at a fraction of the time.
+    /// ONNX Runtime's CPU kernels on the model's int8 file ([`ModelSpec::int8_path`]); available only where the
+    /// file's accuracy check passed on a CPU like this one.
+    CpuInt8,
+    /// OpenVINO's CPU plugin through ONNX Runtime's OpenVINO execution provider, computing in bfloat16; available
+    /// only where the CPU has bf16 units (AMX, AVX-512 BF16). Same file and outputs; the features differ from
+    /// float32 by rounding only (cosine ≥ 0.999 on the sample photos), at a fraction of the time.
     OpenvinoBf16,
     /// OpenVINO's CPU plugin in float32.
     OpenvinoF32,
 }
 
 impl Execution {
+    /// Every engine, in the order `scripts/embed --engines` lists them.
+    pub const ALL: [Execution; 5] = [
+        Execution::Auto,
+        Execution::Cpu,
+        Execution::CpuInt8,
+        Execution::OpenvinoBf16,
+        Execution::OpenvinoF32,
+    ];
+
     /// Whether the OpenVINO execution provider runs the model.
     pub fn is_openvino(self) -> bool {
-        !matches!(self, Execution::Cpu)
+        matches!(self, Execution::OpenvinoBf16 | Execution::OpenvinoF32)
     }
 }
 
 impl fmt::Display for Execution {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
+            Execution::Auto => "auto",
             Execution::Cpu => "cpu",
+            Execution::CpuInt8 => "cpu-int8",
             Execution::OpenvinoBf16 => "openvino-bf16",
             Execution::OpenvinoF32 => "openvino-f32",
         })
     }
+}
+
+impl FromStr for Execution {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Execution::ALL
+            .into_iter()
+            .find(|e| e.to_string() == s.trim())
+            .ok_or_else(|| {
+                let names: Vec<String> = Execution::ALL.iter().map(|e| e.to_string()).collect();
+                format!("unknown engine `{s}`; expected one of {}", names.join(", "))
+            })
+    }
+}
+
+/// The engines `auto` tries when a spec does not list its own: bfloat16 where the CPU has it, else float32.
+/// int8 is not among them: on the development sets it cost more than the 1-point budget (docs/evaluation.md).
+pub fn default_auto() -> Vec<Execution> {
+    vec![Execution::OpenvinoBf16, Execution::Cpu]
 }
 
 /// Which part of the selected output tensor becomes the feature vector.
@@ -164,7 +201,9 @@ fn default_scale() -> f32 {
 /// output = "cls"
 /// feature = "cls"                         # default; or "mean-patch", "token:N" (with tokens_output)
 /// dim = 384
-/// execution = "cpu"                       # default; or "openvino-bf16", "openvino-f32"
+/// execution = "auto"                      # default; or "cpu", "cpu-int8", "openvino-bf16", "openvino-f32"
+/// auto = ["openvino-bf16", "cpu"]         # default: what `auto` tries, in order (`cpu` always last)
+/// int8_path = "dino_vits16-int8.onnx"     # optional: the int8 file engine "cpu-int8" runs
 /// ```
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -209,6 +248,12 @@ pub struct ModelSpec {
     /// Which engine runs it.
     #[serde(default)]
     pub execution: Execution,
+    /// The engines [`Execution::Auto`] tries, in order; `cpu` is tried last in any case.
+    #[serde(default = "default_auto")]
+    pub auto: Vec<Execution>,
+    /// The model's int8 file, run by [`Execution::CpuInt8`] (relative: in the cache's models folder).
+    #[serde(default)]
+    pub int8_path: Option<PathBuf>,
 }
 
 impl ModelSpec {
@@ -229,7 +274,9 @@ impl ModelSpec {
             tokens_output: Some("tokens".to_owned()),
             feature: FeatureSelect::Cls,
             dim: 384,
-            execution: Execution::Cpu,
+            execution: Execution::Auto,
+            auto: default_auto(),
+            int8_path: Some(PathBuf::from("dinov2-s14-int8.onnx")),
         }
     }
 
@@ -239,7 +286,7 @@ impl ModelSpec {
     pub fn dinov2_s14_int8() -> Self {
         ModelSpec {
             name: "dinov2-s14-int8".to_owned(),
-            path: PathBuf::from("dinov2-s14-int8.onnx"),
+            execution: Execution::CpuInt8,
             ..Self::dinov2_s14()
         }
     }
@@ -270,7 +317,9 @@ impl ModelSpec {
             tokens_output: None,
             feature: FeatureSelect::Cls,
             dim: 1280,
-            execution: Execution::Cpu,
+            execution: Execution::Auto,
+            auto: default_auto(),
+            int8_path: Some(PathBuf::from("efficientnet-lite0-int8.onnx")),
         }
     }
 
@@ -280,7 +329,7 @@ impl ModelSpec {
     pub fn efficientnet_lite0_int8() -> Self {
         ModelSpec {
             name: "efficientnet-lite0-int8".to_owned(),
-            path: PathBuf::from("efficientnet-lite0-int8.onnx"),
+            execution: Execution::CpuInt8,
             ..Self::efficientnet_lite0()
         }
     }
@@ -300,13 +349,24 @@ impl ModelSpec {
         self
     }
 
-    /// The ONNX file this spec names, with a relative path resolved against the cache's models folder.
+    /// The ONNX file this spec's engine runs (the int8 file for `cpu-int8`, else `path`), with a relative path
+    /// resolved against the cache's models folder.
     pub fn resolved_path(&self) -> PathBuf {
-        if self.path.is_absolute() {
-            self.path.clone()
-        } else {
-            shared::paths::models_dir().join(&self.path)
+        match (self.execution, self.resolved_int8_path()) {
+            (Execution::CpuInt8, Some(int8)) => int8,
+            _ => in_models_dir(&self.path),
         }
+    }
+
+    /// The int8 file, resolved like [`Self::resolved_path`], if the spec has one.
+    pub fn resolved_int8_path(&self) -> Option<PathBuf> {
+        self.int8_path.as_deref().map(in_models_dir)
+    }
+
+    /// The same model run by `engine`.
+    pub fn with_engine(mut self, engine: Execution) -> Self {
+        self.execution = engine;
+        self
     }
 
     /// Name of the output tensor that the current feature selection reads.
@@ -373,7 +433,21 @@ impl ModelSpec {
         if matches!(&self.tokens_output, Some(t) if t.is_empty()) {
             return fail("`tokens_output` is empty".to_owned());
         }
+        if self.execution == Execution::CpuInt8 && self.int8_path.is_none() {
+            return fail("execution = \"cpu-int8\" needs `int8_path`, the int8 file".to_owned());
+        }
+        if matches!(&self.int8_path, Some(p) if p.as_os_str().is_empty()) {
+            return fail("`int8_path` is empty".to_owned());
+        }
         Ok(())
+    }
+}
+
+fn in_models_dir(path: &std::path::Path) -> PathBuf {
+    if path.is_absolute() {
+        path.to_owned()
+    } else {
+        shared::paths::models_dir().join(path)
     }
 }
 

@@ -1,12 +1,15 @@
 //! Tests against the real models, runtime and photos that `scripts/fetch-models` puts into the cache directory.
-//! They fail (never skip) when those files are missing, saying which script to run.
+//! They fail (never skip) when those files are missing, saying which script to run. A test of a CPU-specific
+//! engine (bf16 through OpenVINO, int8) runs where this CPU offers it and otherwise prints
+//! `skipped: <engine> not available on this CPU (<reason>)`; everything else runs on `auto`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use vision::engine::{availability, Int8Check};
 use vision::{
-    Embedder, EmbedderOptions, Execution, FeatureSelect, ModelRegistry, ModelSpec, RgbFrame,
-    RgbImage, VisionError, FETCH_SCRIPT,
+    CpuFeatures, Embedder, EmbedderOptions, Execution, FeatureSelect, ModelRegistry, ModelSpec,
+    RgbFrame, RgbImage, VisionError, FETCH_SCRIPT,
 };
 
 const MODELS: [&str; 6] = [
@@ -32,11 +35,39 @@ fn photo(name: &str) -> RgbImage {
     RgbImage::open(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Whether the engine `model` names runs on this CPU; prints why not when it does not. What setup always makes
+/// (an int8 file's check verdict; the OpenVINO plugin on a CPU with bf16 units) must be there all the same.
+fn runs_here(model: &str) -> bool {
+    let spec = spec(model);
+    let cpu = CpuFeatures::detect();
+    match spec.execution {
+        Execution::CpuInt8 => {
+            let file = spec
+                .resolved_int8_path()
+                .expect("an int8 model has an int8 file");
+            require(Int8Check::path_for(&file));
+        }
+        Execution::OpenvinoBf16 if cpu.has_bf16() => {
+            require(vision::runtime::default_openvino_plugin());
+        }
+        _ => {}
+    }
+    match availability(&spec, spec.execution, &cpu) {
+        Ok(()) => true,
+        Err(reason) => {
+            eprintln!(
+                "skipped: {} not available on this CPU ({reason})",
+                spec.execution
+            );
+            false
+        }
+    }
+}
+
 fn spec(name: &str) -> ModelSpec {
     ModelRegistry::builtin()
-        .get(name)
+        .select(name)
         .unwrap_or_else(|e| panic!("{e}"))
-        .clone()
 }
 
 fn load(spec: ModelSpec) -> Embedder {
@@ -209,36 +240,48 @@ fn matches_python_with(
 
 #[test]
 fn dinov2_cls_matches_python_onnxruntime() {
-    matches_python("dinov2-s14", FeatureSelect::Cls, "disable");
+    matches_python("dinov2-s14@cpu", FeatureSelect::Cls, "disable");
 }
 
 #[test]
 fn dinov2_mean_patch_matches_python_onnxruntime() {
-    matches_python("dinov2-s14", FeatureSelect::MeanPatch, "disable");
+    matches_python("dinov2-s14@cpu", FeatureSelect::MeanPatch, "disable");
 }
 
 #[test]
 fn efficientnet_lite0_matches_python_onnxruntime() {
-    matches_python("efficientnet-lite0", FeatureSelect::Cls, "disable");
+    matches_python("efficientnet-lite0@cpu", FeatureSelect::Cls, "disable");
 }
 
 #[test]
 fn dinov2_int8_matches_python_onnxruntime() {
+    if !runs_here("dinov2-s14-int8") {
+        return;
+    }
     matches_python("dinov2-s14-int8", FeatureSelect::Cls, "all");
 }
 
 #[test]
 fn efficientnet_lite0_int8_matches_python_onnxruntime() {
+    if !runs_here("efficientnet-lite0-int8") {
+        return;
+    }
     matches_python("efficientnet-lite0-int8", FeatureSelect::Cls, "all");
 }
 
 #[test]
 fn dinov2_bf16_matches_python_onnxruntime_with_openvino() {
+    if !runs_here("dinov2-s14-bf16") {
+        return;
+    }
     matches_python("dinov2-s14-bf16", FeatureSelect::Cls, "all");
 }
 
 #[test]
 fn efficientnet_lite0_bf16_matches_python_onnxruntime_with_openvino() {
+    if !runs_here("efficientnet-lite0-bf16") {
+        return;
+    }
     matches_python("efficientnet-lite0-bf16", FeatureSelect::Cls, "all");
 }
 
@@ -247,6 +290,9 @@ fn efficientnet_lite0_bf16_matches_python_onnxruntime_with_openvino() {
 /// differed from the reference by 0.09. A cpu model loaded after an OpenVINO one must still match exactly.
 #[test]
 fn a_cpu_model_loaded_after_an_openvino_one_still_runs_on_onnx_runtime_cpu() {
+    if !runs_here("efficientnet-lite0-bf16") {
+        return;
+    }
     let image = photo("coffee.png");
     let mut openvino = load(spec("efficientnet-lite0-bf16"));
     openvino
@@ -259,7 +305,7 @@ fn a_cpu_model_loaded_after_an_openvino_one_still_runs_on_onnx_runtime_cpu() {
         ..EmbedderOptions::default()
     };
     matches_python_with(
-        "efficientnet-lite0",
+        "efficientnet-lite0@cpu",
         FeatureSelect::Cls,
         "disable",
         &options,
@@ -287,6 +333,9 @@ fn bf16_features_stay_close_to_fp32() {
 /// A variant's features (int8 file, bf16 execution) stay close to the fp32 model's on every sample photo (the
 /// cost of its rounding; what it costs in recognition is the evaluation tool's question).
 fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bound: f64) {
+    if !runs_here(variant_model) {
+        return;
+    }
     let names = [
         "astronaut.png",
         "chelsea.png",
@@ -295,7 +344,7 @@ fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bo
         "motorcycle_right.png",
         "rocket.jpg",
     ];
-    let mut fp32 = load(spec(fp32_model));
+    let mut fp32 = load(spec(fp32_model).with_engine(Execution::Cpu));
     let mut variant = load(spec(variant_model));
     let mut lowest = (f64::MAX, "");
     for name in names {
@@ -320,7 +369,8 @@ fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bo
     );
 }
 
-/// The same scene seen from two sides is closer than any two different scenes.
+/// The same scene seen from two sides is closer than any two different scenes: for each model on `auto`, and
+/// for each variant this CPU can run.
 #[test]
 fn two_views_of_a_scene_are_closer_than_different_scenes() {
     let names = [
@@ -333,6 +383,9 @@ fn two_views_of_a_scene_are_closer_than_different_scenes() {
     ];
     let photos: Vec<RgbImage> = names.iter().map(|n| photo(n)).collect();
     for model in MODELS {
+        if !runs_here(model) {
+            continue;
+        }
         let mut embedder = load(spec(model));
         let features: Vec<Vec<f32>> = photos
             .iter()
@@ -532,6 +585,9 @@ fn the_saved_optimised_graph_gives_the_same_features_and_a_corrupt_one_is_replac
 /// embedder then loads without that cache, with the same features.
 #[test]
 fn an_openvino_model_loads_when_its_model_cache_cannot_be_written() {
+    if !runs_here("efficientnet-lite0-bf16") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
     let not_a_dir = dir.path().join("file");
     std::fs::write(&not_a_dir, b"x").unwrap_or_else(|e| panic!("{e}"));
