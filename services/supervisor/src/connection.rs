@@ -55,14 +55,13 @@ pub fn is_connected(domain: &Domain, pid: u32) -> bool {
     connected_pids(domain).contains(&pid)
 }
 
-/// Files of `domain` in `/dev/shm`.
+/// Files of `domain` in `/dev/shm` (exactly its own: never those of a domain whose name starts with its name).
 pub fn shm_files(domain: &Domain) -> Vec<String> {
-    let prefix = domain.prefix();
     let mut v: Vec<String> = std::fs::read_dir("/dev/shm")
         .map(|d| {
             d.flatten()
                 .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&prefix))
+                .filter(|n| domain.owns_file(n))
                 .collect()
         })
         .unwrap_or_default();

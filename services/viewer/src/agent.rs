@@ -113,6 +113,10 @@ impl<'s> ViewerAgent<'s> {
             return;
         }
         self.last_frame = Some(id);
+        // Any process can put any header in shared memory: one whose size does not add up is skipped.
+        if let Err(e) = h.check(view.data().len()) {
+            return self.report(format!("cannot show the camera's frame: {e}"));
+        }
         // Encoded straight from shared memory; the sample is held only for the encode.
         match encode_rgb(view.data(), h.width, h.height, h.frame_seq, self.opts.jpeg) {
             Ok(j) => {
