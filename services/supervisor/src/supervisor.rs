@@ -8,7 +8,7 @@
 
 use std::io::Write;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::PermissionsExt;
+use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -188,7 +188,12 @@ impl Supervisor {
             .log_dir
             .clone()
             .unwrap_or_else(|| paths::default_log_dir(&domain));
-        paths::create_private_dir(&log_dir)
+        // A folder the config names may be shared on purpose, so only one made here is owner-only; the
+        // logs in it are owner-only either way.
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(&log_dir)
             .map_err(io(format!("create the log folder {}", log_dir.display())))?;
         let mut agents = Vec::new();
         for spec in &set.agents {
