@@ -40,7 +40,9 @@ pub(crate) fn tokenise(text: &str) -> Vec<Token> {
             continue;
         }
         if c.is_alphanumeric() {
-            word.extend(c.to_lowercase());
+            // Only the letters of the lower case: 'İ' lowers to 'i' and a combining dot, which is no word
+            // character, so keeping it would make a normalised name split differently when read again.
+            word.extend(c.to_lowercase().filter(|l| l.is_alphanumeric()));
             continue;
         }
         let inside_word = !word.is_empty() && next.is_some_and(char::is_alphanumeric);
@@ -116,6 +118,12 @@ mod tests {
     fn bracketed_annotations_are_dropped() {
         assert_eq!(words("[BLANK_AUDIO] This (music) is"), vec!["this", "is"]);
         assert_eq!(words("cup [unclosed"), vec!["cup"]);
+    }
+
+    #[test]
+    fn lower_case_is_letters_only() {
+        assert_eq!(words("İstanbul"), vec!["istanbul"]);
+        assert_eq!(words("istanbul"), words("İstanbul"));
     }
 
     #[test]
