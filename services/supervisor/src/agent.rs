@@ -141,8 +141,8 @@ impl Agent {
         self.child.as_ref().and(self.address.as_deref())
     }
 
-    /// Looks in the log written since the process started for the URL it announces (at most every
-    /// [`ADDRESS_POLL`], and only in its first [`ADDRESS_SCAN_BYTES`]). Returns whether it found one now.
+    /// Looks in the log written since the process started for the URL it announces (at most every 100 ms,
+    /// and only in its first 64 KiB). Returns whether it found one now.
     pub fn look_for_address(&mut self, now: Instant) -> bool {
         if self.child.is_none() || self.address.is_some() {
             return false;
