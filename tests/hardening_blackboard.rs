@@ -94,17 +94,18 @@ fn stopping_a_domain_leaves_a_domain_whose_name_it_starts_alone() {
     let x_y = x.extended("_y");
     let mut daemon_xy = x_y.start_daemon();
     x_y.bb(&["put", "k", "1"]).ok();
-    let before = x_y.shm_files().len();
-    assert!(before > 0);
+    // The daemon releases what the exited `bb` held at its next housekeeping round.
+    std::thread::sleep(Duration::from_millis(500));
+    let mut before = x_y.shm_files();
+    before.sort();
+    assert!(!before.is_empty());
 
     let mut daemon_x = x.start_daemon();
     x.bb(&["put", "k", "2"]).ok();
     assert_eq!(daemon_x.terminate(STOP), Some(0));
-    assert_eq!(
-        x_y.shm_files().len(),
-        before,
-        "x_y lost files when x stopped"
-    );
+    let mut after = x_y.shm_files();
+    after.sort();
+    assert_eq!(after, before, "x_y lost files when x stopped");
     assert!(x.shm_files().is_empty(), "x left {:?}", x.shm_files());
     assert_eq!(x_y.bb(&["--wait", "1", "get", "k"]).ok().stdout.trim(), "1");
     assert_eq!(daemon_xy.terminate(STOP), Some(0));

@@ -18,6 +18,7 @@ use shared::value::{SmallValue, ValueKind};
 use shared::{clock, keys, Domain, EntrySlot, KeyName, MAX_ENTRIES};
 
 use crate::error::{ipc, Error, Result};
+use crate::files;
 use crate::ipc::{self as services, SlotIndex, TRIGGER_EVENT};
 use crate::signals;
 use crate::snapshot::{Saved, Snapshot};
@@ -84,10 +85,8 @@ impl Daemon {
     /// reattaches to a table that outlived a crashed daemon (or restores the snapshot), and opens its ports.
     pub fn start(domain: &Domain) -> Result<Self> {
         let cfg = services::config(domain)?;
-        std::fs::create_dir_all(domain.root()).map_err(ipc(format!(
-            "create the domain directory {}",
-            domain.root().display()
-        )))?;
+        // Before any iceoryx2 call: a file another user planted under our names is refused here, never opened.
+        files::prepare_daemon(domain)?;
         let dead_cleaned = services::remove_dead_nodes(&cfg);
         if let Some(pid) = live_daemon_pid(&cfg) {
             return Err(Error::AlreadyRunning {
@@ -161,6 +160,11 @@ impl Daemon {
                 }
             }
         }
+        // The files iceoryx2 just made for our ports, some writable by every user, become owner-only now rather
+        // than at the first housekeeping round.
+        if let Err(e) = files::restrict_shm(domain) {
+            tracing::warn!("{e}");
+        }
         let report = StartReport {
             dead_cleaned,
             recovered_from_table,
@@ -206,11 +210,13 @@ impl Daemon {
             server,
             wake,
             replies,
+            domain,
             ..
         } = self;
         // One listener and a deadline: waiting on the listener itself is a single blocking receive, where a wait
         // set adds an epoll round and its own bookkeeping to every request's path.
-        let housekeeper = Housekeeper::start(state.cfg.clone(), state.snapshot.clone());
+        let housekeeper =
+            Housekeeper::start(state.cfg.clone(), domain.clone(), state.snapshot.clone());
         let mut next_cleanup = Instant::now() + HOUSEKEEPING;
         // When the last snapshot was handed over: the next one may go at `last_snapshot + SNAPSHOT_PACE`.
         let mut last_snapshot = Instant::now()
@@ -239,7 +245,7 @@ impl Daemon {
             }
             let now = Instant::now();
             if housekeeper.is_none() && now >= next_cleanup {
-                clean_dead_nodes(&state.cfg);
+                chores(&state.cfg, &domain);
                 next_cleanup = now + HOUSEKEEPING;
             }
             if state.dirty && now >= last_snapshot + SNAPSHOT_PACE {
@@ -489,10 +495,15 @@ impl State {
     }
 }
 
-fn clean_dead_nodes(cfg: &Config) {
+/// The periodic file-system chores: dead processes' resources removed, and the domain's shared memory made
+/// owner-only as processes create it (iceoryx2 makes some of it writable by every user).
+fn chores(cfg: &Config, domain: &Domain) {
     let cleaned = services::remove_dead_nodes(cfg);
     if cleaned > 0 {
         tracing::info!("removed the resources of {cleaned} dead process(es)");
+    }
+    if let Err(e) = files::restrict_shm(domain) {
+        tracing::error!("{e}");
     }
 }
 
@@ -515,10 +526,10 @@ struct Housekeeper {
 
 impl Housekeeper {
     /// Starts the thread; `None` (logged) if it cannot be made, and the daemon does the chores itself.
-    fn start(cfg: Config, snapshot: Snapshot) -> Option<Self> {
+    fn start(cfg: Config, domain: Domain, snapshot: Snapshot) -> Option<Self> {
         let pending: SaveSlot = Default::default();
         let theirs = pending.clone();
-        let work = move || housekeeping(&cfg, &snapshot, &theirs);
+        let work = move || housekeeping(&cfg, &domain, &snapshot, &theirs);
         match std::thread::Builder::new()
             .name("housekeeping".into())
             .spawn(work)
@@ -560,7 +571,7 @@ impl Housekeeper {
 
 /// The housekeeping thread's loop: writes each snapshot handed over, removes dead processes' resources every
 /// [`HOUSEKEEPING`], and ends once asked to with nothing left to write.
-fn housekeeping(cfg: &Config, snapshot: &Snapshot, pending: &SaveSlot) {
+fn housekeeping(cfg: &Config, domain: &Domain, snapshot: &Snapshot, pending: &SaveSlot) {
     let (lock, wake) = &**pending;
     let mut next_cleanup = Instant::now() + HOUSEKEEPING;
     loop {
@@ -590,7 +601,7 @@ fn housekeeping(cfg: &Config, snapshot: &Snapshot, pending: &SaveSlot) {
             None => {}
         }
         if Instant::now() >= next_cleanup {
-            clean_dead_nodes(cfg);
+            chores(cfg, domain);
             next_cleanup = Instant::now() + HOUSEKEEPING;
         }
     }

@@ -87,6 +87,29 @@ pub enum Error {
     /// The process was asked to stop (SIGINT/SIGTERM) while waiting.
     #[error("interrupted by a termination signal")]
     Interrupted,
+    /// A file or directory of ours belongs to another user: it was planted, and is not used.
+    #[error(
+        "{path} belongs to user {owner}, not to this user ({me}): another user made it where this domain keeps \
+         its files, so it is not used; remove it (as that user or root) or pick another --domain"
+    )]
+    NotOurs {
+        /// The file or directory.
+        path: std::path::PathBuf,
+        /// Its owner's user id.
+        owner: u32,
+        /// This process's user id.
+        me: u32,
+    },
+    /// A file or directory of the blackboard could not be made or used.
+    #[error("cannot {doing} {path}: {detail}")]
+    Files {
+        /// The file or directory.
+        path: std::path::PathBuf,
+        /// What was being done.
+        doing: &'static str,
+        /// Why not.
+        detail: String,
+    },
     /// An iceoryx2 operation failed.
     #[error("iceoryx2 failed to {context}: {detail}")]
     Ipc {

@@ -31,12 +31,13 @@ pub(crate) type PayloadService<P> = publish_subscribe::PortFactory<
     <P as PayloadType>::Header,
 >;
 
-/// iceoryx2 configuration of `domain`: its own prefix and root, and room for every agent of a system.
+/// iceoryx2 configuration of `domain`: its own prefix (in this user's iceoryx2 root, [`shared::domain::ipc_root`]),
+/// and room for every agent of a system.
 pub fn config(domain: &Domain) -> Result<Config> {
     let mut cfg = Config::default();
     cfg.global.prefix =
         FileName::new(domain.prefix().as_bytes()).map_err(ipc("set the domain prefix"))?;
-    let root = format!("{}/", domain.root().display());
+    let root = format!("{}/", shared::domain::ipc_root().display());
     cfg.global
         .set_root_path(&Path::new(root.as_bytes()).map_err(ipc("set the domain root path"))?);
     let d = &mut cfg.defaults;
@@ -192,7 +193,7 @@ impl Drop for DomainLeftovers {
 }
 
 /// If no node of `domain` is alive, removes what iceoryx2 leaves behind: the shared-memory files with the
-/// domain's prefix and the domain's root directory. Returns whether it removed anything.
+/// domain's prefix. Returns whether it removed anything.
 pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
     let Ok(cfg) = config(domain) else {
         return false;
@@ -217,9 +218,6 @@ pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
             }
         }
     }
-    // Only iceoryx2's own folders; the daemon's snapshot stays so a later daemon can restore it.
-    for sub in ["nodes", "services"] {
-        let _ = std::fs::remove_dir(domain.root().join(sub));
-    }
+    // iceoryx2's folders stay: this user's other domains share them, and one may be making a node there now.
     removed
 }

@@ -12,6 +12,7 @@
 pub mod cpu_latency;
 pub mod daemon;
 pub mod error;
+pub mod files;
 pub mod ipc;
 pub mod logging;
 pub mod payload;

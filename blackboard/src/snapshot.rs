@@ -3,7 +3,9 @@
 //! (another clock) is ignored. Payload entries are not kept: their samples live in the writers' memory and a
 //! restored reference to a dead writer's sample could never be read.
 
-use std::path::PathBuf;
+use std::io::{Read, Write};
+use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use shared::value::{SmallValue, Value, ValueKind};
@@ -83,20 +85,35 @@ impl Snapshot {
         }
     }
 
-    /// Replaces the snapshot file with `saved`, atomically (write a temporary file, then rename it).
+    /// Replaces the snapshot file with `saved`, atomically (write a temporary file, then rename it). The
+    /// temporary file is created exclusively, owner-only and without following links: a link planted in its
+    /// place is removed (the link, never its target) and the file made anew.
     pub(crate) fn write(&self, saved: &Saved) -> std::io::Result<()> {
         let bytes = serde_json::to_vec(saved).map_err(std::io::Error::other)?;
         let tmp = self.path.with_extension("tmp");
-        std::fs::write(&tmp, bytes)?;
+        let mut file = match create_private(&tmp) {
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                // Left by a daemon killed while writing, or planted; unlink never follows a link.
+                std::fs::remove_file(&tmp)?;
+                create_private(&tmp)?
+            }
+            other => other?,
+        };
+        file.write_all(&bytes)?;
+        drop(file);
         std::fs::rename(&tmp, &self.path)
     }
 
     /// The table as last saved in this boot; empty slots if there is none or it cannot be read (logged).
     pub(crate) fn load(&self) -> Vec<EntrySlot> {
         let mut slots = vec![EntrySlot::empty(); MAX_ENTRIES];
-        let bytes = match std::fs::read(&self.path) {
-            Ok(b) => b,
-            Err(_) => return slots,
+        let bytes = match read_private(&self.path) {
+            Ok(Some(b)) => b,
+            Ok(None) => return slots,
+            Err(e) => {
+                tracing::warn!("ignoring the snapshot {}: {e}", self.path.display());
+                return slots;
+            }
         };
         let saved: Stored = match serde_json::from_slice(&bytes) {
             Ok(s) => s,
@@ -161,6 +178,40 @@ impl Snapshot {
         }
         slots
     }
+}
+
+/// Creates `path` for writing: new (`O_EXCL`), 0600, and failing on a link rather than following it.
+fn create_private(path: &Path) -> std::io::Result<std::fs::File> {
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+}
+
+/// The contents of `path` if it is a plain file of this user; `None` if there is none. A link, or a file of
+/// another user, is an error: the snapshot decides which entries a daemon serves.
+fn read_private(path: &Path) -> std::io::Result<Option<Vec<u8>>> {
+    let mut file = match std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+    {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let meta = file.metadata()?;
+    if !meta.is_file() || meta.uid() != shared::domain::user_id() {
+        return Err(std::io::Error::other(format!(
+            "not a plain file of this user (owner {})",
+            meta.uid()
+        )));
+    }
+    let mut bytes = Vec::new();
+    file.read_to_end(&mut bytes)?;
+    Ok(Some(bytes))
 }
 
 fn decode_raw(kind: ValueKind, bytes: &[u8]) -> Option<Value> {

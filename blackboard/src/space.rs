@@ -118,6 +118,8 @@ impl SpaceBuilder {
             None => Domain::resolve(None)?,
         };
         let cfg = services::config(&domain)?;
+        // Before any iceoryx2 call: a file another user planted under our names is refused here, never opened.
+        crate::files::prepare_client(&domain)?;
         let node_name =
             NodeName::new(&sanitize(&self.name)).map_err(ipc("name the client node"))?;
         let node = NodeBuilder::new()
@@ -126,6 +128,11 @@ impl SpaceBuilder {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(ipc("create the client node"))?;
+        // A client may be the domain's first process: what its node made, some of it writable by every user,
+        // becomes owner-only now.
+        if let Err(e) = crate::files::restrict_shm(&domain) {
+            tracing::warn!("{e}");
+        }
         let domain_copy = domain.clone();
         let table = wait_for_table(&node, &domain, self.wait_for_daemon)?;
         let reader = table

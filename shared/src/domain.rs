@@ -10,9 +10,9 @@ pub const DOMAIN_ENV: &str = "WHATISTHIS_DOMAIN";
 /// The domain used when neither `--domain` nor `WHATISTHIS_DOMAIN` is set.
 pub const DEFAULT_DOMAIN: &str = "default";
 
-/// Longest domain name. iceoryx2 builds the names of its event files from the prefix and the service name; with
-/// our longest service names a 26-character domain already makes the daemon's wake-up listener fail to be created,
-/// so the limit keeps a margin below that.
+/// Longest domain name. iceoryx2 names its event sockets `<ipc_root>/<prefix><listener id>.event`, the id up to
+/// about 32 digits, and a Unix socket's path holds at most 107 bytes; with the name once in the prefix (and not
+/// in the directory) 24 characters fit for user ids of up to 7 digits.
 pub const MAX_DOMAIN_LEN: usize = 24;
 
 /// Last character of a domain's file prefix: one that domain names cannot hold.
@@ -63,28 +63,54 @@ impl Domain {
         &self.0
     }
 
-    /// File-name prefix of every iceoryx2 resource of this domain (shared memory in `/dev/shm` included).
+    /// File-name prefix of every iceoryx2 resource of this domain (shared memory in `/dev/shm` included):
+    /// `wit_<uid>_<name>.`.
     ///
-    /// It ends in [`PREFIX_END`], which no domain name holds, so one domain's prefix is never the start of
+    /// The user id keeps two users' domains of one name apart in `/dev/shm`, which all users share. The prefix
+    /// ends in [`PREFIX_END`], which no domain name holds, so one domain's prefix is never the start of
     /// another's (`x` and `x_y`): a file starts with it exactly when it is this domain's.
     pub fn prefix(&self) -> String {
-        format!("wit_{}{PREFIX_END}", self.0)
+        format!("wit_{}_{}{PREFIX_END}", user_id(), self.0)
     }
 
-    /// Whether the file `name` (in `/dev/shm` or the domain's root) is one of this domain's iceoryx2 files.
+    /// Whether the file `name` (in `/dev/shm` or [`ipc_root`]) is one of this domain's iceoryx2 files.
     pub fn owns_file(&self, name: &str) -> bool {
         name.starts_with(&self.prefix())
     }
 
-    /// Root directory of iceoryx2's node and service files for this domain, and of the daemon's snapshot.
+    /// The domain's own directory, `/tmp/whatisthis-<uid>/<name>/`: the daemon's snapshot, the supervisor's
+    /// files. Owner-only, like [`user_root`] above it.
     pub fn root(&self) -> PathBuf {
-        PathBuf::from("/tmp/whatisthis").join(&self.0)
+        user_root().join(&self.0)
     }
 }
 
-/// The domain whose iceoryx2 file `name` is (the reverse of [`Domain::prefix`]), if it is one of ours.
+/// This process's effective user id: whose files it makes and may trust.
+pub fn user_id() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// The directory of every file of this user's domains, `/tmp/whatisthis-<uid>`, created owner-only (0700).
+///
+/// Not `$XDG_RUNTIME_DIR`: every process of a domain must find the same directory, and a process started by a
+/// service manager or over ssh may not have that variable when its peers do.
+pub fn user_root() -> PathBuf {
+    PathBuf::from(format!("/tmp/whatisthis-{}", user_id()))
+}
+
+/// iceoryx2's root directory (its node and service files, its event sockets), shared by this user's domains:
+/// their files carry each domain's [`Domain::prefix`], so they never meet. Kept apart from the domains' own
+/// directories, and short: event sockets live here, and a Unix socket's path is limited to 107 bytes. A domain
+/// name cannot start with `.`, so no domain directory is this one.
+pub fn ipc_root() -> PathBuf {
+    user_root().join(".ipc")
+}
+
+/// The domain whose iceoryx2 file `name` is (the reverse of [`Domain::prefix`]), if it is one of this user's.
 pub fn domain_of_file(name: &str) -> Option<Domain> {
-    let (domain, _) = name.strip_prefix("wit_")?.split_once(PREFIX_END)?;
+    let rest = name.strip_prefix(&format!("wit_{}_", user_id()))?;
+    let (domain, _) = rest.split_once(PREFIX_END)?;
     Domain::new(domain).ok()
 }
 
@@ -109,8 +135,10 @@ mod tests {
     #[test]
     fn prefix_and_root_carry_the_name() {
         let d = Domain::new("t1").unwrap();
-        assert_eq!(d.prefix(), "wit_t1.");
+        assert_eq!(d.prefix(), format!("wit_{}_t1.", user_id()));
         assert!(d.root().ends_with("t1"));
+        assert!(d.root().starts_with(user_root()));
+        assert!(ipc_root().starts_with(user_root()));
     }
 
     #[test]
@@ -123,5 +151,10 @@ mod tests {
         assert!(!x_y.owns_file(&file_of(&x)));
         assert_eq!(domain_of_file(&file_of(&x_y)), Some(x_y));
         assert_eq!(domain_of_file("iox2_abc.data"), None);
+        assert_eq!(
+            domain_of_file("wit_4000000000_x.a.data"),
+            None,
+            "another user's"
+        );
     }
 }
