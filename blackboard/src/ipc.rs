@@ -219,5 +219,46 @@ pub fn remove_leftovers_if_unused(domain: &Domain) -> bool {
         }
     }
     // iceoryx2's folders stay: this user's other domains share them, and one may be making a node there now.
+    removed |= remove_ipc_files(domain);
+    removed
+}
+
+/// Removes `domain`'s files from this user's iceoryx2 directory ([`shared::domain::ipc_root`]): what its
+/// processes killed with SIGKILL left there (static service files, event sockets, node records). Only for a
+/// domain with no live process; other domains' files carry other prefixes and stay. Returns whether it
+/// removed anything.
+pub fn remove_ipc_files(domain: &Domain) -> bool {
+    let root = shared::domain::ipc_root();
+    let mut removed = false;
+    for dir in [root.clone(), root.join("services"), root.join("nodes")] {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+            if !is_dir && domain.owns_file(&entry.file_name().to_string_lossy()) {
+                removed |= std::fs::remove_file(entry.path()).is_ok();
+            }
+        }
+    }
+    // A node's own folder (named by its id) holds only files with its domain's prefix.
+    if let Ok(nodes) = std::fs::read_dir(root.join("nodes")) {
+        for node in nodes.flatten() {
+            let path = node.path();
+            if !node.file_type().is_ok_and(|t| t.is_dir()) {
+                continue;
+            }
+            let Ok(files) = std::fs::read_dir(&path) else {
+                continue;
+            };
+            let names: Vec<String> = files
+                .flatten()
+                .map(|f| f.file_name().to_string_lossy().into_owned())
+                .collect();
+            if !names.is_empty() && names.iter().all(|n| domain.owns_file(n)) {
+                removed |= std::fs::remove_dir_all(&path).is_ok();
+            }
+        }
+    }
     removed
 }
