@@ -150,11 +150,12 @@ fn addr_of(url: &str) -> SocketAddr {
 fn get(addr: SocketAddr, path: &str) -> (u16, String) {
     let mut s = TcpStream::connect(addr).expect("connect to the viewer");
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    write!(
+    // A viewer refusing the connection may close it before the request is written; its answer, if any, is
+    // still read below.
+    let _ = write!(
         s,
         "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
+    );
     let mut raw = Vec::new();
     let _ = s.read_to_end(&mut raw);
     let text = String::from_utf8_lossy(&raw).into_owned();
@@ -409,10 +410,14 @@ fn half_sent_requests_time_out_and_connections_are_capped() {
         .collect();
     std::thread::sleep(Duration::from_millis(200));
 
-    // Over the cap: refused at once, not queued.
+    // Over the cap: refused at once, not queued. The refusal is a 503, or a reset when the request reached the
+    // viewer before it closed the connection (the kernel then discards the answer); never a 200.
     let start = Instant::now();
     let (code, _) = get(addr, "/status");
-    assert_eq!(code, 503, "a connection over the cap is refused");
+    assert!(
+        code == 503 || code == 0,
+        "a connection over the cap is refused, not served: {code}"
+    );
     assert!(start.elapsed() < Duration::from_secs(2));
 
     // The header timeout closes every half-sent or silent connection.
@@ -557,6 +562,15 @@ fn a_frame_header_with_an_impossible_size_is_skipped() {
     std::fs::create_dir_all(td.domain().root()).unwrap();
     let log = td.domain().root().join("viewer.log");
     let (mut viewer, addr) = start_viewer(&td, &[], &log);
+    // Connected first, so its subscriber is there when the frame is published.
+    let start = Instant::now();
+    while json_line(&get(addr, "/state").1)["connected"] != true {
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "the viewer did not connect"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let _stream = open_picture_stream(addr);
     let camera = td.client("camera");
     let mut frames = camera
@@ -569,13 +583,11 @@ fn a_frame_header_with_an_impossible_size_is_skipped() {
     let bad = FrameHeader::rgb(u32::MAX, u32::MAX, 1, clock::now_ns());
     // The writer may refuse a header this wrong itself; what matters is that the viewer never dies of one.
     let _ = frames.write_slice(bad, &[0u8; 12], opts);
-    std::thread::sleep(Duration::from_millis(1000));
+    let logged = whatisthis::wait_for_log(&log, "cannot show the camera", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(300));
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(viewer.alive(), "the viewer died of the frame: {text}");
-    assert!(
-        text.contains("cannot show the camera") || text.contains("cannot read camera"),
-        "the bad frame is logged: {text}"
-    );
+    assert!(logged, "the bad frame is logged: {text}");
     let (w, h) = (64u32, 48u32);
     let good = FrameHeader::rgb(w, h, 2, clock::now_ns());
     frames
