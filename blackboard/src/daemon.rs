@@ -210,13 +210,11 @@ impl Daemon {
             server,
             wake,
             replies,
-            domain,
             ..
         } = self;
         // One listener and a deadline: waiting on the listener itself is a single blocking receive, where a wait
         // set adds an epoll round and its own bookkeeping to every request's path.
-        let housekeeper =
-            Housekeeper::start(state.cfg.clone(), domain.clone(), state.snapshot.clone());
+        let housekeeper = Housekeeper::start(state.cfg.clone(), state.snapshot.clone());
         let mut next_cleanup = Instant::now() + HOUSEKEEPING;
         // When the last snapshot was handed over: the next one may go at `last_snapshot + SNAPSHOT_PACE`.
         let mut last_snapshot = Instant::now()
@@ -245,7 +243,7 @@ impl Daemon {
             }
             let now = Instant::now();
             if housekeeper.is_none() && now >= next_cleanup {
-                chores(&state.cfg, &domain);
+                chores(&state.cfg);
                 next_cleanup = now + HOUSEKEEPING;
             }
             if state.dirty && now >= last_snapshot + SNAPSHOT_PACE {
@@ -495,15 +493,11 @@ impl State {
     }
 }
 
-/// The periodic file-system chores: dead processes' resources removed, and the domain's shared memory made
-/// owner-only as processes create it (iceoryx2 makes some of it writable by every user).
-fn chores(cfg: &Config, domain: &Domain) {
+/// The periodic file-system chore: dead processes' resources removed.
+fn chores(cfg: &Config) {
     let cleaned = services::remove_dead_nodes(cfg);
     if cleaned > 0 {
         tracing::info!("removed the resources of {cleaned} dead process(es)");
-    }
-    if let Err(e) = files::restrict_shm(domain) {
-        tracing::error!("{e}");
     }
 }
 
@@ -526,10 +520,10 @@ struct Housekeeper {
 
 impl Housekeeper {
     /// Starts the thread; `None` (logged) if it cannot be made, and the daemon does the chores itself.
-    fn start(cfg: Config, domain: Domain, snapshot: Snapshot) -> Option<Self> {
+    fn start(cfg: Config, snapshot: Snapshot) -> Option<Self> {
         let pending: SaveSlot = Default::default();
         let theirs = pending.clone();
-        let work = move || housekeeping(&cfg, &domain, &snapshot, &theirs);
+        let work = move || housekeeping(&cfg, &snapshot, &theirs);
         match std::thread::Builder::new()
             .name("housekeeping".into())
             .spawn(work)
@@ -571,7 +565,7 @@ impl Housekeeper {
 
 /// The housekeeping thread's loop: writes each snapshot handed over, removes dead processes' resources every
 /// [`HOUSEKEEPING`], and ends once asked to with nothing left to write.
-fn housekeeping(cfg: &Config, domain: &Domain, snapshot: &Snapshot, pending: &SaveSlot) {
+fn housekeeping(cfg: &Config, snapshot: &Snapshot, pending: &SaveSlot) {
     let (lock, wake) = &**pending;
     let mut next_cleanup = Instant::now() + HOUSEKEEPING;
     loop {
@@ -601,7 +595,7 @@ fn housekeeping(cfg: &Config, domain: &Domain, snapshot: &Snapshot, pending: &Sa
             None => {}
         }
         if Instant::now() >= next_cleanup {
-            chores(cfg, domain);
+            chores(cfg);
             next_cleanup = Instant::now() + HOUSEKEEPING;
         }
     }
