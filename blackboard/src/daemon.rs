@@ -13,8 +13,8 @@ use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use shared::protocol::{Op, Outcome, Request, Verdict};
-use shared::value::{SmallValue, ValueKind};
+use shared::protocol::{CheckedRequest, Op, Outcome, Request, Verdict};
+use shared::value::SmallValue;
 use shared::{clock, keys, Domain, EntrySlot, KeyName, MAX_ENTRIES};
 
 use crate::error::{ipc, Error, Result};
@@ -296,39 +296,10 @@ impl State {
     /// Applies one request to the table. Returns the verdict and, for an accepted write, the slot to trigger.
     fn decide(&mut self, req: &Request, now: u64) -> (Verdict, Option<usize>) {
         let refuse = |o: Outcome, held: u8| (Verdict::error(o, held), None);
-        // Checked before anything else: a NaN stored as the entry's priority would refuse every later write
-        // and make the snapshot unreadable.
-        if !req.priority.is_finite() {
-            return refuse(Outcome::BadPriority, 0);
-        }
-        let key = match KeyName::new(req.key.as_str()) {
-            Ok(k) => k,
-            Err(_) => return refuse(Outcome::BadRequest, 0),
+        let CheckedRequest { op, key, kind } = match req.check() {
+            Ok(checked) => checked,
+            Err(r) => return refuse(r.outcome, r.held_kind),
         };
-        let op = match req.op {
-            1 => Op::Write,
-            2 => Op::Invalidate,
-            _ => return refuse(Outcome::BadRequest, 0),
-        };
-        let kind = match op {
-            Op::Invalidate => ValueKind::Nothing,
-            Op::Write => ValueKind::from_u8(req.kind),
-        };
-        if op == Op::Write && kind == ValueKind::Nothing {
-            return refuse(Outcome::BadRequest, 0);
-        }
-        if let Err(e) = keys::check(
-            key.as_str(),
-            kind,
-            req.len as usize,
-            req.elem_bytes as usize,
-        ) {
-            let held = keys::spec(key.as_str()).map_or(0, |s| s.kind as u8);
-            return match e {
-                keys::KeyCheckError::WrongType { .. } => refuse(Outcome::WrongType, held),
-                keys::KeyCheckError::TooLarge { .. } => refuse(Outcome::TooLarge, held),
-            };
-        }
         let slot = match self.slot_of(&key, op, now) {
             Some(s) if self.stuck[s] => return refuse(Outcome::BadRequest, 0),
             Some(s) => s,

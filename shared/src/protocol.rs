@@ -4,7 +4,8 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::key::{KeyName, Label};
-use crate::value::SmallValue;
+use crate::keys::{self, KeyCheckError};
+use crate::value::{SmallValue, ValueKind};
 
 /// What a request asks for.
 #[repr(u8)]
@@ -80,6 +81,72 @@ impl Request {
             _pad2: 0,
             value: SmallValue::empty(),
         }
+    }
+}
+
+impl Request {
+    /// Decodes a request as it arrived from shared memory, where any process may have put any bytes, and checks
+    /// everything that needs no table: a finite priority, a valid key name, a known op and kind, and a size that
+    /// fits the key's declaration. The daemon runs this before a request touches its table.
+    pub fn check(&self) -> Result<CheckedRequest, Refusal> {
+        let refuse = |outcome: Outcome| Err(Refusal::new(outcome, 0));
+        // Checked before anything else: a NaN stored as the entry's priority would refuse every later write
+        // and make the snapshot unreadable.
+        if !self.priority.is_finite() {
+            return refuse(Outcome::BadPriority);
+        }
+        // Re-checked from its bytes: `KeyName`'s own invariant holds only for names this process made.
+        let Ok(key) = KeyName::new(self.key.as_str()) else {
+            return refuse(Outcome::BadRequest);
+        };
+        let op = match self.op {
+            1 => Op::Write,
+            2 => Op::Invalidate,
+            _ => return refuse(Outcome::BadRequest),
+        };
+        let kind = match op {
+            Op::Invalidate => ValueKind::Nothing,
+            Op::Write => ValueKind::from_u8(self.kind),
+        };
+        if op == Op::Write && kind == ValueKind::Nothing {
+            return refuse(Outcome::BadRequest);
+        }
+        let len = usize::try_from(self.len).unwrap_or(usize::MAX);
+        if let Err(e) = keys::check(key.as_str(), kind, len, self.elem_bytes as usize) {
+            let held = keys::spec(key.as_str()).map_or(0, |s| s.kind as u8);
+            let outcome = match e {
+                KeyCheckError::WrongType { .. } => Outcome::WrongType,
+                KeyCheckError::TooLarge { .. } => Outcome::TooLarge,
+            };
+            return Err(Refusal::new(outcome, held));
+        }
+        Ok(CheckedRequest { op, key, kind })
+    }
+}
+
+/// What [`Request::check`] found in a request it accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CheckedRequest {
+    /// What is asked for.
+    pub op: Op,
+    /// The key, re-checked.
+    pub key: KeyName,
+    /// The kind written; [`ValueKind::Nothing`] for an invalidation.
+    pub kind: ValueKind,
+}
+
+/// Why [`Request::check`] refused a request: the verdict's outcome and, for a wrong type, the kind the key holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Refusal {
+    /// The outcome to answer with.
+    pub outcome: Outcome,
+    /// For [`Outcome::WrongType`] and [`Outcome::TooLarge`] of a declared key: the kind it holds.
+    pub held_kind: u8,
+}
+
+impl Refusal {
+    fn new(outcome: Outcome, held_kind: u8) -> Self {
+        Self { outcome, held_kind }
     }
 }
 
