@@ -3,11 +3,16 @@
 
 # One line naming the machine: CPU model, cores, memory, kernel, and the load when the benchmark started.
 wit_machine() {
-    local cpu mem
+    local cpu mem features
     cpu=$(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2- | sed 's/^ *//')
     mem=$(awk '/MemTotal/ {printf "%.0f GiB", $2/1048576}' /proc/meminfo 2>/dev/null)
-    printf '%s, %s cores, %s, Linux %s, load average %s' "${cpu:-unknown CPU}" "$(nproc)" "${mem:-? GiB}" \
-        "$(uname -r)" "$(cut -d' ' -f1-3 /proc/loadavg)"
+    # The CPU features the model engines are chosen by (vision::engine), and the switch that hides some.
+    features=$(grep -m1 '^flags' /proc/cpuinfo 2>/dev/null | tr ' ' '\n' |
+        grep -xE 'avx2|fma|avx512f|avx512_bf16|avx512_vnni|avx_vnni|amx_tile|amx_bf16|amx_int8' | tr '\n' ' ')
+    printf '%s (%s), %s cores, %s, Linux %s, load average %s' "${cpu:-unknown CPU}" "${features% }" "$(nproc)" \
+        "${mem:-? GiB}" "$(uname -r)" "$(cut -d' ' -f1-3 /proc/loadavg)"
+    [[ -z ${WHATISTHIS_CPU_FEATURES:-} ]] || printf '; engine selection limited to WHATISTHIS_CPU_FEATURES=%s' \
+        "$WHATISTHIS_CPU_FEATURES"
 }
 
 # wit_record TITLE FILE: appends FILE (a markdown fragment) under a dated heading to docs/benchmarks.md.
