@@ -302,6 +302,8 @@ impl TestDomain {
         for f in self.shm_files() {
             let _ = std::fs::remove_file(PathBuf::from("/dev/shm").join(f));
         }
+        // iceoryx2's sockets and service files of a killed process live in the user's ipc folder.
+        blackboard::ipc::remove_ipc_files(&self.domain);
         let _ = std::fs::remove_dir_all(self.domain.root());
     }
 }

@@ -8,6 +8,7 @@
 pub mod clock;
 pub mod domain;
 pub mod entry;
+pub mod exit;
 pub mod image_files;
 pub mod key;
 pub mod keys;

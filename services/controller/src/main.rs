@@ -10,9 +10,8 @@ use clap::{Parser, ValueEnum};
 use controller::{Agent, Dialogue, Loaded, RobotVoice, VoiceChoice};
 use memory::{CosineConfig, MemoryConfig, MemoryStore, PaperConfig, StoreError};
 
-/// The exit code of a controller that cannot run as configured (its memory file held by another one): the
-/// supervisor reports it as failed with the reason instead of restarting it (sysexits' `EX_CONFIG`).
-const CONFIG_EXIT: u8 = 78;
+/// The exit code of a controller that cannot run as configured (its memory file held by another one).
+use shared::exit::CONFIG_EXIT;
 
 /// Which association memory to use.
 #[derive(Debug, Clone, Copy, ValueEnum)]

@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use blackboard::{Flow, Space, Waiter, Wake, WriteOptions};
-use shared::payload::{FeatureHeader, Features, Frame, FrameHeader, PayloadTag, PIXEL_RGB8};
+use shared::payload::{FeatureHeader, Features, Frame, FrameHeader, PayloadTag};
 use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, RgbFrame, VisionError};
 
 /// What the agent runs and where it writes.
@@ -253,24 +253,13 @@ impl Perceiver {
     }
 }
 
-/// Refuses frames whose header does not describe the pixels (another writer's bug must not reach the model).
+/// Refuses frames whose header does not describe the pixels (another writer's bug must not reach the model),
+/// with sizes computed without overflow.
 fn check_header(header: &FrameHeader, pixels: &[u8]) -> Result<(), VisionError> {
-    if header.format != PIXEL_RGB8 {
-        return Err(VisionError::InvalidFrame(format!(
-            "pixel format {} is not RGB8",
-            header.format
-        )));
-    }
-    if header.width == 0 || header.height == 0 || header.byte_len() != pixels.len() {
-        return Err(VisionError::InvalidFrame(format!(
-            "header says {}×{} RGB ({} bytes), the sample has {} bytes",
-            header.width,
-            header.height,
-            header.byte_len(),
-            pixels.len()
-        )));
-    }
-    Ok(())
+    header
+        .check(pixels.len())
+        .map(|_| ())
+        .map_err(|e| VisionError::InvalidFrame(e.to_string()))
 }
 
 /// Runs the agent on `space` until SIGINT/SIGTERM: one model call per wake-up, on the newest frame.

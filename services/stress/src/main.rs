@@ -346,7 +346,7 @@ fn ensure_unused(domain: &Domain) -> anyhow::Result<()> {
 /// sees): their children died with it, but their shared memory stayed.
 fn remove_stale_domains() {
     let mut names = std::collections::BTreeSet::new();
-    if let Ok(dir) = std::fs::read_dir("/tmp/whatisthis") {
+    if let Ok(dir) = std::fs::read_dir(shared::domain::user_root()) {
         names.extend(
             dir.flatten()
                 .map(|e| e.file_name().to_string_lossy().into_owned()),
@@ -354,9 +354,8 @@ fn remove_stale_domains() {
     }
     if let Ok(dir) = std::fs::read_dir("/dev/shm") {
         for e in dir.flatten() {
-            let f = e.file_name().to_string_lossy().into_owned();
-            if let Some(name) = f.strip_prefix("wit_").and_then(|r| r.split('_').next()) {
-                names.insert(name.to_owned());
+            if let Some(domain) = shared::domain::domain_of_file(&e.file_name().to_string_lossy()) {
+                names.insert(domain.name().to_owned());
             }
         }
     }

@@ -14,10 +14,8 @@ use shared::Domain;
 use crate::config::{AgentSpec, RestartPolicy};
 use crate::spec::CommandSpec;
 
-/// The exit code by which an agent says its configuration is wrong (a port taken, an option refused):
-/// sysexits' `EX_CONFIG`. Starting it again with the same command line would fail the same way, so such an
-/// agent is reported as failed with the reason, whatever its restart policy; `restart`/`swap` start it again.
-pub const CONFIG_EXIT: i32 = 78;
+/// [`shared::exit::CONFIG_EXIT`] as a process status code.
+pub const CONFIG_EXIT: i32 = shared::exit::CONFIG_EXIT as i32;
 
 /// How often a running agent's log is looked at for the address it announces, until it has one.
 const ADDRESS_POLL: Duration = Duration::from_millis(100);

@@ -1,5 +1,5 @@
 //! The control protocol between the `supervisor` commands and a running supervisor: one JSON request line on
-//! the domain's Unix socket (`/tmp/whatisthis/<domain>/supervisor/control.sock`), one JSON response line back.
+//! the domain's Unix socket (`/tmp/whatisthis-<uid>/<domain>/supervisor/control.sock`), one JSON response line back.
 //! A socket file nobody answers on is what a killed supervisor leaves; it counts as "not up".
 
 use std::io::{BufRead, BufReader, Write};

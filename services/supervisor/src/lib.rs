@@ -4,7 +4,7 @@
 //! iceoryx2 left of the domain.
 //!
 //! A running supervisor is one process per domain. It answers JSON requests on the Unix socket
-//! `/tmp/whatisthis/<domain>/supervisor/control.sock` (see [`control`]), keeps a state file beside it, and writes
+//! `/tmp/whatisthis-<uid>/<domain>/supervisor/control.sock` (see [`control`]), keeps a state file beside it, and writes
 //! each agent's stdout and stderr to `logs/<agent>.log` there — all of it owner-only (the logs hold what was
 //! heard). Each request has a deadline and a size cap, and is read a piece at a time from the one loop, so no
 //! client can hold up a restart. An agent that exits with [`agent::CONFIG_EXIT`] (78) is failed with its

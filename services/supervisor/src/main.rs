@@ -21,7 +21,7 @@ use supervisor::{paths, spec, Supervisor};
     version,
     about,
     after_help = "Exit status: 0 ok, 1 error, 3 `status` of a domain whose supervisor is not up.\n\
-                  Files: /tmp/whatisthis/<domain>/supervisor/{control.sock,state.json,supervisor.log,logs/}"
+                  Files: /tmp/whatisthis-<uid>/<domain>/supervisor/{control.sock,state.json,supervisor.log,logs/}"
 )]
 struct Cli {
     /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
@@ -118,7 +118,7 @@ fn main() {
 fn run(cli: Cli) -> anyhow::Result<i32> {
     let domain = Domain::resolve(cli.domain.as_deref())?;
     // `${WHATISTHIS_DOMAIN}` in the process-set file is the domain being run (e.g. a replay's own memory file
-    // under /tmp/whatisthis/<domain>/), also when it was given with --domain. Set before any thread exists.
+    // under /tmp/whatisthis-<uid>/<domain>/), also when it was given with --domain. Set before any thread exists.
     std::env::set_var(shared::domain::DOMAIN_ENV, domain.name());
     match cli.command {
         Cmd::Up { set, foreground } => up(&domain, &set, foreground),

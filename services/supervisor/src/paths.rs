@@ -1,4 +1,4 @@
-//! Where a domain's supervisor keeps its files: `/tmp/whatisthis/<domain>/supervisor/` holds the control socket,
+//! Where a domain's supervisor keeps its files: `/tmp/whatisthis-<uid>/<domain>/supervisor/` holds the control socket,
 //! the state file, the supervisor's own log and (unless the config moves them) the agents' logs.
 
 use std::fs::{DirBuilder, File, OpenOptions, Permissions};

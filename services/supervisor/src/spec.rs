@@ -186,7 +186,8 @@ pub fn split_words(line: &str) -> Result<Vec<String>, SpecError> {
 }
 
 /// Expands a leading `~` (or `~/`), and `${VAR}` / `${VAR:-default}` anywhere. `WHATISTHIS_CACHE` falls back to
-/// the project's cache directory when unset, as every binary does.
+/// the project's cache directory when unset, as every binary does, and `WHATISTHIS_DOMAIN_DIR` is the domain's
+/// own owner-only directory (`/tmp/whatisthis-<uid>/<domain>`, [`shared::Domain::root`]).
 pub fn expand(word: &str) -> Result<String, SpecError> {
     let mut out = String::new();
     let rest = if word == "~" || word.starts_with("~/") {
@@ -218,12 +219,18 @@ pub fn expand(word: &str) -> Result<String, SpecError> {
     Ok(out)
 }
 
+/// The variable a process set uses for its domain's directory (e.g. a replay's own memory file).
+pub const DOMAIN_DIR_VAR: &str = "WHATISTHIS_DOMAIN_DIR";
+
 fn lookup(name: &str) -> Option<String> {
     match std::env::var(name) {
         Ok(v) if !v.is_empty() => Some(v),
         _ if name == shared::paths::CACHE_ENV => {
             Some(shared::paths::cache_dir().display().to_string())
         }
+        _ if name == DOMAIN_DIR_VAR => shared::Domain::resolve(None)
+            .ok()
+            .map(|d| d.root().display().to_string()),
         _ => None,
     }
 }

@@ -17,10 +17,8 @@ pub mod http;
 pub mod hub;
 pub mod state;
 
-/// The exit code of a viewer that cannot run as configured (its port taken, an address refused): sysexits'
-/// `EX_CONFIG`. The supervisor reports an agent that exits with it as failed, with the reason, instead of
-/// restarting it: the same configuration would fail the same way.
-pub const CONFIG_EXIT: u8 = 78;
+/// The exit code of a viewer that cannot run as configured (its port taken, an address refused).
+pub use shared::exit::CONFIG_EXIT;
 
 /// Why the viewer cannot start or serve.
 #[derive(Debug, thiserror::Error)]
