@@ -3,8 +3,6 @@
 //! be exactly what `Associations::from_parts` accepts, usable by every memory the controller can build.
 //! Cases: `PROPTEST_CASES` (256 by default; `scripts/fuzz` runs 1,000,000).
 
-use std::path::Path;
-
 use memory::{
     Associations, CosineConfig, MemoryConfig, MemoryStore, PaperConfig, StoreError, FORMAT_VERSION,
 };
@@ -163,9 +161,19 @@ fn damages() -> impl Strategy<Value = Damage> {
     ]
 }
 
+thread_local! {
+    /// One directory per test thread, kept for all its cases, in memory where there is a tmpfs: rewriting a
+    /// file on ext4 flushes it to the disk (auto_da_alloc), which costs a thousand times the load itself.
+    static DIR: tempfile::TempDir = tempfile::Builder::new()
+        .prefix("fuzz-memory-")
+        .tempdir_in("/dev/shm")
+        .or_else(|_| tempfile::tempdir())
+        .expect("a temporary directory");
+}
+
 /// Writes `bytes` as the memory file and loads it with dimension `dim`.
-fn load(dir: &Path, bytes: &[u8], dim: usize) -> Result<Option<Associations>, StoreError> {
-    let path = dir.join("memory.mem");
+fn load(bytes: &[u8], dim: usize) -> Result<Option<Associations>, StoreError> {
+    let path = DIR.with(|d| d.path().join("memory.mem"));
     std::fs::write(&path, bytes).expect("the test's own directory is writable");
     MemoryStore::new(&path).load(dim)
 }
@@ -214,18 +222,16 @@ proptest! {
         bytes in proptest::collection::vec(any::<u8>(), 0..200),
         dim in prop_oneof![1usize..8, Just(384)],
     ) {
-        let dir = tempfile::tempdir().expect("a temporary directory");
-        if let Ok(Some(set)) = load(dir.path(), &bytes, dim) {
+        if let Ok(Some(set)) = load(&bytes, dim) {
             check_loaded(&set, dim)?;
         }
     }
 
     #[test]
     fn a_file_loads_exactly_when_its_parts_fit(c in contents(), d in damages(), other_dim in any::<bool>()) {
-        let dir = tempfile::tempdir().expect("a temporary directory");
         let bytes = damage(encode(&c), &d);
         let dim = if other_dim { c.dim + 1 } else { c.dim };
-        let loaded = load(dir.path(), &bytes, dim);
+        let loaded = load(&bytes, dim);
         if let Ok(Some(set)) = &loaded {
             check_loaded(set, dim)?;
         }
