@@ -199,3 +199,43 @@ fn forget_all_on_start_and_by_voice_empties_the_memory() {
     assert_eq!(controller.terminate(Duration::from_secs(10)), Some(0));
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A question that comes while no feature vector is valid (perception between two frames, slowed by the
+/// transcriber on the same cores) waits for the next one, up to one validity, instead of answering "I cannot
+/// see anything." at once; with nothing in view it still says so.
+#[test]
+fn a_question_between_two_feature_vectors_waits_for_the_next() {
+    let td = TestDomain::new("ctlgap");
+    let _daemon = td.start_daemon();
+    let space = observer(&td);
+    let dir = scratch_dir("gap");
+    let memory = dir.join("controller.mem");
+    let scene = Scene::start(td.domain());
+    let _controller = start_controller(&td, &space, &memory, &[]);
+
+    scene.show(Some(photo("coffee")));
+    assert_eq!(exchange(&td, &space, "This is a cup."), "O.K.");
+    // Nothing valid now; the cup is in view again 250 ms after the question is on the blackboard.
+    scene.show(None);
+    let text_seq = |s: &blackboard::Space| s.entry("text").map_or(0, |e| e.header.seq);
+    let asked_before = text_seq(&space);
+    let cup = photo("coffee");
+    let replied = std::thread::scope(|s| {
+        s.spawn(|| {
+            let watcher = td.client("watcher");
+            let start = std::time::Instant::now();
+            while text_seq(&watcher) == asked_before && start.elapsed() < Duration::from_secs(10) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            std::thread::sleep(Duration::from_millis(250));
+            scene.show(Some(cup));
+        });
+        exchange(&td, &space, "What is this?")
+    });
+    assert_eq!(replied, "This is a cup.");
+    scene.show(None);
+    assert_eq!(
+        exchange(&td, &space, "What is this?"),
+        "I cannot see anything."
+    );
+}

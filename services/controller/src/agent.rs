@@ -26,11 +26,21 @@ const DIALOGUE_MAX: usize = 1000;
 /// perception agent in all).
 const FEATURE_RETRIES: usize = 10;
 const FEATURE_RETRY_PAUSE: Duration = Duration::from_millis(20);
+/// How long a question waits for the next feature vector when none is valid: one validity of `features` (its
+/// declaration in `shared::keys`), the longest a running perception agent may be between two vectors.
+fn feature_wait() -> Duration {
+    let validity = keys::spec(keys::FEATURES)
+        .and_then(|k| k.validity)
+        .unwrap_or(0.5);
+    Duration::from_secs_f64(validity)
+}
 
 /// The controller agent: its blackboard ports, its memory and its voice.
 pub struct Agent<'s> {
     space: &'s Space,
     features: PayloadReader<'s, Features>,
+    /// Fires on every accepted `features` write: what a question waits on when no vector is valid.
+    features_written: blackboard::Trigger,
     guard: PayloadWriter<'s, Audio>,
     dialogue: Dialogue,
     voice: RobotVoice,
@@ -62,6 +72,7 @@ impl<'s> Agent<'s> {
         Ok(Self {
             space,
             features: space.payload_reader::<Features>(keys::FEATURES)?,
+            features_written: space.trigger(keys::FEATURES)?,
             guard: space.payload_writer::<Audio>(keys::AUDIO)?,
             dialogue,
             voice,
@@ -173,8 +184,14 @@ impl<'s> Agent<'s> {
     /// The current valid features, copied: the reply takes seconds, and the memory keeps its own copy.
     /// Expired features are never used (`latest` gives only a valid entry's sample). When the entry is valid
     /// but its sample has not reached this reader yet (it subscribed after that sample was sent, as right
-    /// after a start), the next frames are waited for, briefly.
+    /// after a start), the next frames are waited for, briefly. When no vector is valid, the next one is waited
+    /// for, up to [`feature_wait`]: perception may be between two frames (its model call slowed by the
+    /// transcriber, which has just run on the same cores), and "I cannot see anything" must mean that nothing
+    /// is in view, not that the question came a moment too early.
     fn read_features(&mut self) -> Option<Seen> {
+        if !self.wait_for_valid_features() {
+            return None;
+        }
         for _ in 0..FEATURE_RETRIES {
             let valid = self
                 .space
@@ -192,6 +209,33 @@ impl<'s> Agent<'s> {
             "`features` is valid but none of its samples reached the controller in time; answering as blind"
         );
         None
+    }
+
+    /// Whether `features` is valid now or becomes valid within [`feature_wait`].
+    fn wait_for_valid_features(&self) -> bool {
+        let valid = || {
+            self.space
+                .entry(keys::FEATURES)
+                .is_some_and(|slot| slot.header.is_valid(clock::now_ns()))
+        };
+        // Writes before now are the past: only one after this check can make the entry valid.
+        let _ = self.features_written.poll();
+        if valid() {
+            return true;
+        }
+        let deadline = Instant::now() + feature_wait();
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return false;
+            }
+            match self.features_written.wait(left) {
+                Ok(_) if valid() => return true,
+                Ok(_) => {}
+                // A stop request or a lost daemon: answer blind now; the agent's loop handles the cause.
+                Err(_) => return false,
+            }
+        }
     }
 
     fn read_features_once(&mut self) -> Option<Seen> {
