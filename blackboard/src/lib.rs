@@ -1,6 +1,6 @@
 //! The whatisthis blackboard: the daemon that owns every entry, and the client library agents use.
 //!
-//! Semantics are the paper's Agent-Space (design.md §1): reads return a default for invalid entries; writes carry
+//! Semantics are the paper's Agent-Space (docs/paper.md, "Blackboard semantics"): reads return a default for invalid entries; writes carry
 //! a validity and a priority, and a write of lower priority than a valid entry's is refused; accepted writes —
 //! and only those — wake the key's triggers. Small values live in the daemon's table in iceoryx2 shared memory;
 //! frames, features and audio travel zero-copy over per-key publish–subscribe channels and the table records which

@@ -1,4 +1,4 @@
-//! Entries of the daemon's table and the paper's rules for them (design.md §1, "Blackboard semantics").
+//! Entries of the daemon's table and the paper's rules for them (docs/paper.md, "Blackboard semantics").
 //!
 //! The daemon is the only writer of the table; every client reads it. The rules are here, not in the daemon,
 //! so a reader decides validity exactly as the daemon decides acceptance.

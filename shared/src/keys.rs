@@ -1,4 +1,4 @@
-//! The system's keys, declared once: their kind, largest size and usual validity (design.md §1, agent table).
+//! The system's keys, declared once: their kind, largest size and usual validity (docs/paper.md, the agent table).
 //! Any other key may be written without declaration, like the paper's dictionary; its kind is then fixed by
 //! its first write.
 

@@ -1,6 +1,6 @@
 //! The controller on the blackboard: wakes on `text`, reads `features`, answers through [`Dialogue`], and
 //! around every spoken reply holds the listener guard on `audio`, sets `speaking`, writes `name` and
-//! `dialogue` (design.md, "Not hearing itself").
+//! `dialogue` (docs/paper.md, "Not hearing itself").
 
 use std::time::{Duration, Instant};
 

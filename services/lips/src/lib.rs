@@ -1,5 +1,5 @@
 //! The lips agent's logic: on every tick of its 0.25 s timer the mouth alternates open and closed while
-//! `speaking` is true, and rests neutral otherwise (design.md, agent table). The result is a [`shared::Face`]
+//! `speaking` is true, and rests neutral otherwise (docs/paper.md, the agent table). The result is a [`shared::Face`]
 //! that the `lips` binary writes to the `face` entry, where the viewer — or a real robot's face — reads it.
 //!
 //! This crate must never read the camera or audio, sleep, or talk to the blackboard itself: it only decides the
