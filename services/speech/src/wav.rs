@@ -80,7 +80,9 @@ pub fn decode<R: Read>(reader: R, path: &Path) -> Result<Vec<i16>, WavError> {
     check_spec(&spec, path)?;
     let expected = reader.len() as usize;
     let channels = usize::from(spec.channels);
-    let mut interleaved = Vec::with_capacity(expected.min(1 << 26));
+    // The header's length may be a lie (a 44-byte file can claim 4 GB): reserve at most about a minute of
+    // 16 kHz audio up front and let a real long file grow the buffer.
+    let mut interleaved = Vec::with_capacity(expected.min(1 << 20));
     for sample in reader.into_samples::<i16>() {
         match sample {
             Ok(s) => interleaved.push(s),
