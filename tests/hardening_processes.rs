@@ -11,83 +11,10 @@ use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use whatisthis::{bin_dir, json_line, Output, Proc, TestDomain};
+mod supervisor_support;
 
-/// Brings the domain's supervisor down when the test ends, passed or not.
-struct Up<'a>(&'a TestDomain);
-
-impl Drop for Up<'_> {
-    fn drop(&mut self) {
-        let _ = self.0.run("supervisor", &["down"]);
-    }
-}
-
-fn writer(name: &str, key: &str) -> String {
-    format!(
-        "[[agent]]\nname = \"{name}\"\nbinary = \"bbprobe\"\nargs = [\"--name\", \"{name}\", \"writer\", \"--key\", \
-         \"{key}\", \"--interval-ms\", \"20\", \"--duration\", \"100000\"]\n\n"
-    )
-}
-
-/// Writes a process set of the daemon plus `agents` (TOML `[[agent]]` tables) for `td`, with `supervisor`
-/// added to its `[supervisor]` section.
-fn process_set_with(td: &TestDomain, supervisor: &str, agents: &str) -> PathBuf {
-    let dir = td.domain().root();
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("test.toml");
-    let text = format!(
-        "[supervisor]\nbin_dirs = [{:?}]\n{supervisor}\n\n[defaults]\nrestart = \"on-failure\"\n\
-         backoff_initial = 0.1\nbackoff_max = 1\nmin_uptime = 0.5\nmax_restarts = 5\nwindow = 60\n\n\
-         [[agent]]\nname = \"blackboardd\"\nbinary = \"blackboardd\"\nrestart = \"always\"\n\n{agents}",
-        bin_dir().display().to_string()
-    );
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn process_set(td: &TestDomain, agents: &str) -> PathBuf {
-    process_set_with(td, "stop_timeout = 1", agents)
-}
-
-fn up<'a>(td: &'a TestDomain, config: &Path) -> (Up<'a>, Output) {
-    let out = td
-        .run("supervisor", &["up", "--config", config.to_str().unwrap()])
-        .no_panic();
-    (Up(td), out)
-}
-
-fn status(td: &TestDomain) -> serde_json::Value {
-    let out = td.run("supervisor", &["status", "--json"]).ok();
-    json_line(out.stdout.trim())
-}
-
-fn agent<'v>(s: &'v serde_json::Value, name: &str) -> &'v serde_json::Value {
-    s["agents"]
-        .as_array()
-        .and_then(|a| a.iter().find(|a| a["name"] == name))
-        .unwrap_or_else(|| panic!("no agent {name} in {s}"))
-}
-
-/// Polls the status until `pred` holds (at most `timeout`).
-fn wait_for(
-    td: &TestDomain,
-    what: &str,
-    timeout: Duration,
-    pred: impl Fn(&serde_json::Value) -> bool,
-) -> serde_json::Value {
-    let start = Instant::now();
-    loop {
-        let s = status(td);
-        if pred(&s) {
-            return s;
-        }
-        assert!(
-            start.elapsed() < timeout,
-            "timed out waiting for {what}: {s}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use supervisor_support::*;
+use whatisthis::{json_line, Proc, TestDomain};
 
 /// Row 9: durations that overflowed an `Instant` (or `Duration::from_secs_f64`) are refused at load, by
 /// `check` and by `up`, with the setting's name; nothing panics and nothing starts.
@@ -133,7 +60,7 @@ fn out_of_range_durations_in_the_config_are_refused_at_load() {
 
 /// The viewer's announced address in a status, once it has one.
 fn viewer_address(td: &TestDomain) -> String {
-    let s = wait_for(td, "the viewer's address", Duration::from_secs(15), |s| {
+    let s = wait_for_within(td, "the viewer's address", Duration::from_secs(15), |s| {
         agent(s, "viewer")["address"].as_str().is_some()
     });
     agent(&s, "viewer")["address"].as_str().unwrap().to_owned()
@@ -185,7 +112,7 @@ fn an_agent_failing_on_its_configuration_is_reported_not_restarted() {
     );
     let cfg = process_set(&td, &viewer);
     let (_guard, _out) = up(&td, &cfg);
-    wait_for(&td, "the viewer failed", Duration::from_secs(15), |s| {
+    wait_for_within(&td, "the viewer failed", Duration::from_secs(15), |s| {
         agent(s, "viewer")["state"] == "failed"
     });
     // Long enough for several restarts under the old policy (backoff 0.1, 0.2, 0.4 s).
@@ -282,7 +209,7 @@ fn slow_and_endless_control_clients_do_not_stall_the_supervisor() {
     let cfg = process_set(&td, &writer("writer", "counter"));
     let (_guard, out) = up(&td, &cfg);
     assert_eq!(out.code, Some(0), "up: {out:?}");
-    let s = wait_for(&td, "the writer connected", Duration::from_secs(20), |s| {
+    let s = wait_for_within(&td, "the writer connected", Duration::from_secs(20), |s| {
         agent(s, "writer")["connected"] == true
     });
     let supervisor_pid = s["pid"].as_u64().unwrap();
@@ -312,7 +239,7 @@ fn slow_and_endless_control_clients_do_not_stall_the_supervisor() {
     // SAFETY: plain kill(2) of the supervised agent.
     unsafe { libc::kill(writer_pid as i32, libc::SIGKILL) };
     let killed = Instant::now();
-    let s = wait_for(&td, "the writer restarted", Duration::from_secs(10), |s| {
+    let s = wait_for_within(&td, "the writer restarted", Duration::from_secs(10), |s| {
         agent(s, "writer")["pid"]
             .as_u64()
             .is_some_and(|p| p != writer_pid)
@@ -618,7 +545,7 @@ fn stopping_a_domain_leaves_a_domain_whose_name_it_starts_alone() {
     assert_eq!(out.code, Some(0), "up x: {out:?}");
     let (_gy, out) = up(&x_y, &process_set(&x_y, &writer("writer", "counter")));
     assert_eq!(out.code, Some(0), "up x_y: {out:?}");
-    wait_for(
+    wait_for_within(
         &x_y,
         "x_y's writer connected",
         Duration::from_secs(20),
@@ -664,7 +591,7 @@ fn the_supervisors_files_are_owner_only() {
     let cfg = process_set(&td, &writer("writer", "counter"));
     let (_guard, out) = up(&td, &cfg);
     assert_eq!(out.code, Some(0), "up: {out:?}");
-    let s = wait_for(&td, "the writer connected", Duration::from_secs(20), |s| {
+    let s = wait_for_within(&td, "the writer connected", Duration::from_secs(20), |s| {
         agent(s, "writer")["connected"] == true
     });
     let mode = |p: &Path| {

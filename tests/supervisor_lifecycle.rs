@@ -2,80 +2,13 @@
 //! once forever backed off and given up while the rest keeps running, `restart NAME`, `swap NAME`, and clear
 //! messages for a malformed file, an unknown agent name and a missing binary. Each test has its own domain.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use whatisthis::{bin_dir, json_line, Output, TestDomain};
+mod supervisor_support;
 
-/// Brings the domain's supervisor down when the test ends, passed or not.
-struct Up<'a>(&'a TestDomain);
-
-impl Drop for Up<'_> {
-    fn drop(&mut self) {
-        let _ = self.0.run("supervisor", &["down"]);
-    }
-}
-
-fn writer(name: &str, key: &str) -> String {
-    format!(
-        "[[agent]]\nname = \"{name}\"\nbinary = \"bbprobe\"\nargs = [\"--name\", \"{name}\", \"writer\", \"--key\", \
-         \"{key}\", \"--interval-ms\", \"20\", \"--duration\", \"100000\"]\n\n"
-    )
-}
-
-/// Writes a process set of the daemon plus `agents` (TOML `[[agent]]` tables) for `td`.
-fn process_set(td: &TestDomain, agents: &str) -> PathBuf {
-    let dir = td.domain().root();
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("test.toml");
-    let text = format!(
-        "[supervisor]\nstop_timeout = 1\nbin_dirs = [{:?}]\n\n[defaults]\nrestart = \"on-failure\"\n\
-         backoff_initial = 0.1\nbackoff_max = 1\nmin_uptime = 0.5\nmax_restarts = 5\nwindow = 60\n\n\
-         [[agent]]\nname = \"blackboardd\"\nbinary = \"blackboardd\"\nrestart = \"always\"\n\n{agents}",
-        bin_dir().display().to_string()
-    );
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn up<'a>(td: &'a TestDomain, config: &Path) -> (Up<'a>, Output) {
-    let out = td
-        .run("supervisor", &["up", "--config", config.to_str().unwrap()])
-        .no_panic();
-    (Up(td), out)
-}
-
-fn status(td: &TestDomain) -> serde_json::Value {
-    let out = td.run("supervisor", &["status", "--json"]).ok();
-    json_line(out.stdout.trim())
-}
-
-fn agent<'v>(s: &'v serde_json::Value, name: &str) -> &'v serde_json::Value {
-    s["agents"]
-        .as_array()
-        .and_then(|a| a.iter().find(|a| a["name"] == name))
-        .unwrap_or_else(|| panic!("no agent {name} in {s}"))
-}
-
-/// Polls the status until `pred` holds (at most 20 s).
-fn wait_for(
-    td: &TestDomain,
-    what: &str,
-    pred: impl Fn(&serde_json::Value) -> bool,
-) -> serde_json::Value {
-    let start = Instant::now();
-    loop {
-        let s = status(td);
-        if pred(&s) {
-            return s;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "timed out waiting for {what}: {s}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use supervisor_support::*;
+use whatisthis::{json_line, TestDomain};
 
 fn all_connected(s: &serde_json::Value) -> bool {
     s["agents"]
