@@ -404,3 +404,19 @@ impl TestDomain {
         td
     }
 }
+
+/// The status code and body of a raw HTTP/1.1 response (0 and "" for what is not one), for the tests that talk to
+/// the viewer over a plain socket.
+pub fn http_response(raw: &[u8]) -> (u16, String) {
+    let text = String::from_utf8_lossy(raw);
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_owned())
+        .unwrap_or_default();
+    (status, body)
+}

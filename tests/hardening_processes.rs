@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 mod supervisor_support;
 
 use supervisor_support::*;
-use whatisthis::{json_line, Proc, TestDomain};
+use whatisthis::{http_response, json_line, Proc, TestDomain};
 
 /// Row 9: durations that overflowed an `Instant` (or `Duration::from_secs_f64`) are refused at load, by
 /// `check` and by `up`, with the setting's name; nothing panics and nothing starts.
@@ -85,17 +85,7 @@ fn get(addr: SocketAddr, path: &str) -> (u16, String) {
     );
     let mut raw = Vec::new();
     let _ = s.read_to_end(&mut raw);
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let status = text
-        .split(' ')
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_owned())
-        .unwrap_or_default();
-    (status, body)
+    http_response(&raw)
 }
 
 /// Row 13: a viewer whose port is taken exits with the configuration exit code; the supervisor reports it as

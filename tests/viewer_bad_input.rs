@@ -6,7 +6,7 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
-use whatisthis::{Proc, TestDomain};
+use whatisthis::{http_response, Proc, TestDomain};
 
 /// Starts a viewer on a free port; returns it and its address.
 fn start_viewer(td: &TestDomain, extra: &[&str]) -> (Proc, SocketAddr) {
@@ -33,17 +33,7 @@ fn get(addr: SocketAddr, path: &str, host: &str) -> (u16, String) {
     .unwrap();
     let mut raw = Vec::new();
     let _ = s.read_to_end(&mut raw);
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let status = text
-        .split(' ')
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_owned())
-        .unwrap_or_default();
-    (status, body)
+    http_response(&raw)
 }
 
 fn json(addr: SocketAddr, path: &str) -> serde_json::Value {
