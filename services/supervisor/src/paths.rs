@@ -33,10 +33,24 @@ pub fn default_log_dir(domain: &Domain) -> PathBuf {
 }
 
 /// Creates `dir` (and its parents) for the owner only; an existing one is made owner-only too, since logs of
-/// transcripts and the control socket live there.
+/// transcripts and the control socket live there. Below the user's directory (`/tmp/whatisthis-<uid>`) every
+/// level goes through the blackboard's own check ([`blackboard::files::private_dir`]: a link or another user's
+/// directory in our name is refused, not followed); elsewhere (a folder the user chose) it is created 0700.
 pub fn create_private_dir(dir: &Path) -> std::io::Result<()> {
-    DirBuilder::new().recursive(true).mode(0o700).create(dir)?;
-    std::fs::set_permissions(dir, Permissions::from_mode(0o700))
+    let root = shared::domain::user_root();
+    if !dir.starts_with(&root) {
+        DirBuilder::new().recursive(true).mode(0o700).create(dir)?;
+        return std::fs::set_permissions(dir, Permissions::from_mode(0o700));
+    }
+    let mut levels: Vec<&Path> = dir
+        .ancestors()
+        .take_while(|a| a.starts_with(&root))
+        .collect();
+    levels.reverse();
+    for level in levels {
+        blackboard::files::private_dir(level).map_err(std::io::Error::other)?;
+    }
+    Ok(())
 }
 
 /// Opens `path` for appending (emptied first when `truncate`), created readable and writable by the owner
