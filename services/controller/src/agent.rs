@@ -193,11 +193,7 @@ impl<'s> Agent<'s> {
             return None;
         }
         for _ in 0..FEATURE_RETRIES {
-            let valid = self
-                .space
-                .entry(keys::FEATURES)
-                .is_some_and(|slot| slot.header.is_valid(clock::now_ns()));
-            if !valid {
+            if !self.features_valid() {
                 return None;
             }
             if let Some(seen) = self.read_features_once() {
@@ -211,16 +207,18 @@ impl<'s> Agent<'s> {
         None
     }
 
+    /// Whether the `features` entry holds a valid vector now.
+    fn features_valid(&self) -> bool {
+        self.space
+            .entry(keys::FEATURES)
+            .is_some_and(|slot| slot.header.is_valid(clock::now_ns()))
+    }
+
     /// Whether `features` is valid now or becomes valid within [`feature_wait`].
     fn wait_for_valid_features(&self) -> bool {
-        let valid = || {
-            self.space
-                .entry(keys::FEATURES)
-                .is_some_and(|slot| slot.header.is_valid(clock::now_ns()))
-        };
         // Writes before now are the past: only one after this check can make the entry valid.
         let _ = self.features_written.poll();
-        if valid() {
+        if self.features_valid() {
             return true;
         }
         let deadline = Instant::now() + feature_wait();
@@ -230,7 +228,7 @@ impl<'s> Agent<'s> {
                 return false;
             }
             match self.features_written.wait(left) {
-                Ok(_) if valid() => return true,
+                Ok(_) if self.features_valid() => return true,
                 Ok(_) => {}
                 // A stop request or a lost daemon: answer blind now; the agent's loop handles the cause.
                 Err(_) => return false,
