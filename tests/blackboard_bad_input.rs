@@ -1,6 +1,6 @@
 //! Bad input to the blackboard gets a clear message and a non-zero exit, never a panic.
 
-use whatisthis::TestDomain;
+use harness::TestDomain;
 
 fn fails(td: &TestDomain, args: &[&str], expect_code: i32, expect_text: &str) {
     let out = td.bb(args).no_panic();

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 use blackboard::Space;
+use harness::TestDomain;
 use shared::Value;
-use whatisthis::TestDomain;
 
 fn get(td: &TestDomain, args: &[&str]) -> String {
     let mut full = vec!["get"];

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 use blackboard::Space;
+use harness::TestDomain;
 use shared::{Features, Frame};
-use whatisthis::TestDomain;
 
 /// Whether `addr` lies in a mapping of a file under /dev/shm in this process.
 fn in_shared_memory(addr: usize) -> bool {
@@ -113,7 +113,7 @@ fn a_reader_gets_the_writers_frame_sample_itself() {
 /// `bbprobe wake-floor` (the benchmark's reference) really crosses two processes and reports every wake-up.
 #[test]
 fn wake_floor_reports_every_wake_up_of_its_child() {
-    let out = std::process::Command::new(whatisthis::bin("bbprobe"))
+    let out = std::process::Command::new(harness::bin("bbprobe"))
         .args(["wake-floor", "--count", "200", "--pause-us", "200"])
         .output()
         .unwrap();

@@ -3,8 +3,8 @@
 
 use std::time::Duration;
 
+use harness::{json_line, TestDomain};
 use serde_json::Value as Json;
-use whatisthis::{json_line, TestDomain};
 
 struct Write {
     priority: f64,

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use whatisthis::{json_line, TestDomain};
+use harness::{json_line, TestDomain};
 
 #[test]
 fn clients_survive_a_daemon_sigkill_and_restart() {

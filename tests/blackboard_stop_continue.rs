@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use whatisthis::{json_line, Proc, TestDomain};
+use harness::{json_line, Proc, TestDomain};
 
 fn stop_and_continue(p: &Proc) {
     p.signal(libc::SIGSTOP);

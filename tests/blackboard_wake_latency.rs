@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use whatisthis::TestDomain;
+use harness::TestDomain;
 
 const DEVICE: &str = "/dev/cpu_dma_latency";
 

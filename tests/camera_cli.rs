@@ -6,8 +6,8 @@
 use std::time::{Duration, Instant};
 
 use blackboard::Space;
+use harness::TestDomain;
 use shared::payload::Frame;
-use whatisthis::TestDomain;
 
 #[test]
 fn no_v4l_device_is_a_clear_error() {

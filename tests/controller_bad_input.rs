@@ -9,7 +9,7 @@ mod controller_support;
 use std::time::Duration;
 
 use controller_support::*;
-use whatisthis::TestDomain;
+use harness::TestDomain;
 
 #[test]
 fn a_damaged_memory_file_is_kept_aside_and_the_controller_starts_empty() {

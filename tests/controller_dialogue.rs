@@ -10,8 +10,8 @@ mod controller_support;
 use std::time::Duration;
 
 use controller_support::*;
+use harness::TestDomain;
 use shared::{clock, Value};
-use whatisthis::TestDomain;
 
 /// The `name` entry: its value and validity in seconds.
 fn shown_name(space: &blackboard::Space) -> (Option<Value>, f64) {

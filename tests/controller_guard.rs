@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 
 use blackboard::{WriteOptions, WriteOutcome};
 use controller_support::*;
+use harness::TestDomain;
 use shared::payload::AudioHeader;
 use shared::{clock, Audio, Value};
-use whatisthis::TestDomain;
 
 /// What a listener writes: one second of a quiet tone at priority 1.0, validity 2 s.
 fn listener_write(writer: &mut blackboard::PayloadWriter<'_, Audio>) -> WriteOutcome {

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use whatisthis::{json_line, TestDomain};
+use harness::{json_line, TestDomain};
 
 #[test]
 fn a_reply_left_from_an_earlier_run_is_not_reported() {

@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use whatisthis::{wait_for_log, Proc, TestDomain};
+use harness::{wait_for_log, Proc, TestDomain};
 
 fn scenario_dir() -> PathBuf {
     let dir = shared::paths::cache_dir().join("scenario");

@@ -51,7 +51,7 @@ fn make_set(dir: &Path) {
 }
 
 fn eval(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(whatisthis::bin("eval"))
+    Command::new(harness::bin("eval"))
         .args(args)
         .env("RUST_LOG", "warn")
         .output()

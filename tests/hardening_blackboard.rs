@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use harness::TestDomain;
 use shared::{clock, FrameHeader, Value};
-use whatisthis::TestDomain;
 
 const STOP: Duration = Duration::from_secs(5);
 

@@ -7,7 +7,7 @@ use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use whatisthis::TestDomain;
+use harness::TestDomain;
 
 const STOP: Duration = Duration::from_secs(5);
 const NOBODY: u32 = 65534;

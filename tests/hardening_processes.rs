@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 mod supervisor_support;
 
+use harness::{http_response, json_line, Proc, TestDomain};
 use supervisor_support::*;
-use whatisthis::{http_response, json_line, Proc, TestDomain};
 
 /// Row 9: durations that overflowed an `Instant` (or `Duration::from_secs_f64`) are refused at load, by
 /// `check` and by `up`, with the setting's name; nothing panics and nothing starts.
@@ -500,7 +500,7 @@ fn a_frame_header_with_an_impossible_size_is_skipped() {
     let bad = FrameHeader::rgb(u32::MAX, u32::MAX, 1, clock::now_ns());
     // The writer may refuse a header this wrong itself; what matters is that the viewer never dies of one.
     let _ = frames.write_slice(bad, &[0u8; 12], opts);
-    let logged = whatisthis::wait_for_log(&log, "cannot show the camera", Duration::from_secs(5));
+    let logged = harness::wait_for_log(&log, "cannot show the camera", Duration::from_secs(5));
     std::thread::sleep(Duration::from_millis(300));
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(viewer.alive(), "the viewer died of the frame: {text}");

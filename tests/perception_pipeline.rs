@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use blackboard::Space;
+use harness::{json_line, TestDomain};
 use shared::payload::Features;
-use whatisthis::{json_line, TestDomain};
 
 const FETCH: &str =
     "run `scripts/fetch-models` to put the models and sample photos into the cache directory";

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
+use harness::{Output, TestDomain};
 use speech_support::*;
-use whatisthis::{Output, TestDomain};
 
 /// `sox GOOD ARGS… OUT`: the good recording converted to a format the pipeline refuses.
 fn convert(good: &Path, out: &Path, args: &[&str]) -> PathBuf {

@@ -7,11 +7,11 @@ mod speech_support;
 use std::time::Duration;
 
 use blackboard::WriteOptions;
+use harness::TestDomain;
 use shared::payload::AudioHeader;
 use shared::{clock, Audio};
 use speech::transcriber::normalize;
 use speech_support::*;
-use whatisthis::TestDomain;
 
 #[test]
 fn guarded_audio_gives_no_text_until_released() {

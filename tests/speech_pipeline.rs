@@ -6,9 +6,9 @@ mod speech_support;
 
 use std::time::Duration;
 
+use harness::TestDomain;
 use speech::transcriber::normalize;
 use speech_support::*;
-use whatisthis::TestDomain;
 
 const COMMANDS: [&str; 3] = ["This is a cup.", "What is this?", "No, this is a bottle."];
 

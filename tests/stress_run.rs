@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use whatisthis::{json_line, TestDomain};
+use harness::{json_line, TestDomain};
 
 /// Processes whose command line names `needle` (the domain appears in every child's arguments).
 fn processes_naming(needle: &str) -> Vec<String> {

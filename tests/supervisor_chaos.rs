@@ -9,7 +9,7 @@ mod controller_support;
 use std::time::{Duration, Instant};
 
 use controller_support::{direction, exchange, observer, scratch_dir, Scene, DIM};
-use whatisthis::{bin_dir, json_line, TestDomain};
+use harness::{bin_dir, json_line, TestDomain};
 
 #[test]
 fn a_short_storm_leaves_every_agent_back_and_nothing_behind() {

@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 mod supervisor_support;
 
+use harness::{json_line, TestDomain};
 use supervisor_support::*;
-use whatisthis::{json_line, TestDomain};
 
 fn all_connected(s: &serde_json::Value) -> bool {
     s["agents"]

@@ -6,7 +6,7 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
-use whatisthis::{http_response, Proc, TestDomain};
+use harness::{http_response, Proc, TestDomain};
 
 /// Starts a viewer on a free port; returns it and its address.
 fn start_viewer(td: &TestDomain, extra: &[&str]) -> (Proc, SocketAddr) {

@@ -14,10 +14,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use blackboard::{Space, WriteOptions};
+use harness::TestDomain;
 use serde_json::Value;
 use shared::{clock, keys, Frame, FrameHeader};
 use viewer_support::Page;
-use whatisthis::TestDomain;
 
 /// A test picture: a wall, a table and a cup, as a camera in front of one would see it.
 fn scene(w: usize, h: usize) -> Vec<u8> {

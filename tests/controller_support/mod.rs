@@ -12,9 +12,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use blackboard::{Space, WriteOptions};
+use harness::{Proc, TestDomain};
 use shared::payload::FeatureHeader;
 use shared::{clock, Domain, Features, Value};
-use whatisthis::{Proc, TestDomain};
 
 /// The dimension of the default model's CLS feature (DINOv2 ViT-S/14).
 pub const DIM: usize = 384;
@@ -72,7 +72,7 @@ fn embed(model: &str, relative: &[&str]) -> HashMap<String, Vec<f32>> {
             p.display()
         );
     }
-    let out = std::process::Command::new(whatisthis::bin("embed"))
+    let out = std::process::Command::new(harness::bin("embed"))
         .args(["--model", model, "--threads", "1"])
         .args(&paths)
         .output()
@@ -84,7 +84,7 @@ fn embed(model: &str, relative: &[&str]) -> HashMap<String, Vec<f32>> {
     );
     let mut features = HashMap::new();
     for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let row = whatisthis::json_line(line);
+        let row = harness::json_line(line);
         let path = row["path"].as_str().expect("embed: path");
         let values: Vec<f32> = row["values"]
             .as_array()

@@ -12,8 +12,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use blackboard::Space;
+use harness::TestDomain;
 use shared::Value;
-use whatisthis::TestDomain;
 
 /// espeak-ng voice of the test recordings.
 pub const VOICE: &str = "en-gb-x-rp";
@@ -105,6 +105,6 @@ pub fn collect_text(space: &Space, count: usize, within: Duration) -> Vec<String
 }
 
 /// The transcriber, started and given time to load its model.
-pub fn start_transcriber(td: &TestDomain) -> whatisthis::Proc {
+pub fn start_transcriber(td: &TestDomain) -> harness::Proc {
     td.spawn_piped("transcriber", &["--threads", "1"])
 }

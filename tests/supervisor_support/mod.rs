@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use whatisthis::{bin_dir, json_line, Output, TestDomain};
+use harness::{bin_dir, json_line, Output, TestDomain};
 
 /// Brings the domain's supervisor down when the test ends, passed or not.
 pub struct Up<'a>(pub &'a TestDomain);

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
-use crate::spec::{self, CommandSpec, SpecError};
+use crate::command_line::{self, CommandSpec, SpecError};
 
 /// What can be wrong with a process-set file.
 #[derive(Debug, thiserror::Error)]
@@ -315,13 +315,13 @@ pub fn parse(text: &str, path: &Path, profile: Option<&str>) -> Result<ProcessSe
             .iter()
             .chain(o.map(|o| o.env.iter()).into_iter().flatten())
         {
-            env.insert(k.clone(), spec::expand(v).map_err(spec_err)?);
+            env.insert(k.clone(), command_line::expand(v).map_err(spec_err)?);
         }
         let policy = policy(&file.defaults, &a.policy())
             .map_err(|m| invalid(format!("agent {}: {m}", a.name)))?;
         let daemon = a
             .daemon
-            .unwrap_or_else(|| spec::file_name(&binary) == "blackboardd");
+            .unwrap_or_else(|| command_line::file_name(&binary) == "blackboardd");
         let cpus = o.and_then(|o| o.cpus.as_ref()).unwrap_or(&a.cpus);
         let cpus = check_cpus(cpus, &usable_cpus())
             .map_err(|m| invalid(format!("agent {}: {m}", a.name)))?;
@@ -432,7 +432,7 @@ fn secs(what: &str, v: f64) -> Result<Duration, String> {
 
 fn settings(s: &SupervisorSection, base: &Path) -> Result<Settings, String> {
     let dir = |d: &str| -> Result<PathBuf, String> {
-        let p = PathBuf::from(spec::expand(d).map_err(|e| e.to_string())?);
+        let p = PathBuf::from(command_line::expand(d).map_err(|e| e.to_string())?);
         Ok(if p.is_absolute() { p } else { base.join(p) })
     };
     Ok(Settings {

@@ -7,20 +7,18 @@
 //! `/tmp/whatisthis-<uid>/<domain>/supervisor/control.sock` (see [`control`]), keeps a state file beside it, and writes
 //! each agent's stdout and stderr to `logs/<agent>.log` there — all of it owner-only (the logs hold what was
 //! heard). Each request has a deadline and a size cap, and is read a piece at a time from the one loop, so no
-//! client can hold up a restart. An agent that exits with [`agent::CONFIG_EXIT`] (78) is failed with its
+//! client can hold up a restart. An agent that exits with [`supervised::CONFIG_EXIT`] (78) is failed with its
 //! reason instead of restarted; a line of an agent's output that is a URL is shown as its address.
 //!
 //! It must never run an agent through a shell, touch an agent's blackboard data, or leave a process or a
 //! shared-memory file of its domain behind after `down`.
 
-pub mod agent;
+pub mod command_line;
 pub mod config;
 pub mod connection;
 pub mod control;
 pub mod paths;
-pub mod scenario;
-pub mod spec;
-pub mod stats;
+pub mod supervised;
 pub mod supervisor;
 
 pub use config::{load, ConfigError, ProcessSet};

@@ -13,7 +13,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
 use shared::Domain;
 use supervisor::control::{self, ClientError, Request, Response, Status};
-use supervisor::{paths, spec, Supervisor};
+use supervisor::{command_line, paths, Supervisor};
 
 /// Launch, watch and control the whatisthis process set.
 #[derive(Parser, Debug)]
@@ -443,7 +443,11 @@ fn log_path(domain: &Domain, name: &str) -> anyhow::Result<PathBuf> {
 }
 
 fn logs(domain: &Domain, name: &str, follow: bool, lines: Option<usize>) -> anyhow::Result<i32> {
-    if spec::split_words(name).map(|w| w.len()).unwrap_or(0) != 1 {
+    if command_line::split_words(name)
+        .map(|w| w.len())
+        .unwrap_or(0)
+        != 1
+    {
         bail!("{name:?} is not an agent name");
     }
     let path = log_path(domain, name)?;

@@ -16,12 +16,12 @@ use std::time::{Duration, Instant};
 
 use shared::Domain;
 
-use crate::agent::{later, AfterStop, Agent, Launch, State};
+use crate::command_line::CommandSpec;
 use crate::config::{unknown_agent, ProcessSet};
 use crate::connection;
 use crate::control::{AgentStatus, Request, Response, Status};
 use crate::paths;
-use crate::spec::CommandSpec;
+use crate::supervised::{later, AfterStop, Agent, Launch, State};
 
 /// Longest sleep of the loop: bounds how late a death is noticed and a backoff ends.
 pub const TICK: Duration = Duration::from_millis(10);

@@ -8,8 +8,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use proptest::prelude::*;
+use supervisor::command_line::CommandSpec;
 use supervisor::config::{self, ProcessSet, MAX_RESTARTS, MAX_SECONDS};
-use supervisor::spec::CommandSpec;
 
 /// The shipped process set, mutated line by line below.
 const SHIPPED: &str = include_str!("../../../config/whatisthis.toml");
@@ -55,7 +55,7 @@ fn value() -> impl Strategy<Value = String> {
     ]
 }
 
-/// Strings as a process set holds them, with the expansions `spec::expand` performs, and some it must refuse.
+/// Strings as a process set holds them, with the expansions `command_line::expand` performs, and some it must refuse.
 fn text() -> impl Strategy<Value = String> {
     prop_oneof![
         4 => "[a-z][a-z0-9_-]{0,10}",
