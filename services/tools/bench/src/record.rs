@@ -1,0 +1,44 @@
+//! A benchmark run as data: what `docs/bench/<benchmark>.jsonl` holds, one [`Run`] a line.
+
+use serde::{Deserialize, Serialize};
+
+/// One measured figure of a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Figure {
+    /// What was measured, e.g. "p99 latency".
+    pub name: String,
+    /// The number.
+    pub value: f64,
+    /// Its unit, e.g. "ms"; empty for a count.
+    pub unit: String,
+    /// The goal, where the figure has one.
+    pub goal: Option<Goal>,
+}
+
+/// What the figure should be, and whether this run met it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Goal {
+    /// The goal in words, e.g. "≤ 1 ms".
+    pub text: String,
+    /// Whether this run's figure met it.
+    pub met: bool,
+}
+
+/// One run of one benchmark: a line of docs/bench/<benchmark>.jsonl.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Run {
+    /// "e2e", "speech", ... (the file name under docs/bench/).
+    pub benchmark: String,
+    /// "End-to-end latency".
+    pub title: String,
+    /// "2026-12-17 05:10 UTC".
+    pub date: String,
+    /// The machine it ran on: [`crate::machine::describe`].
+    pub machine: String,
+    /// The command line that measured it, e.g. "scripts/bench e2e --fps 10".
+    pub command: String,
+    /// The headline figures (what the summary table shows).
+    pub figures: Vec<Figure>,
+    /// This run's full markdown (tables and notes), shown under the summary.
+    pub report: String,
+}
