@@ -1,4 +1,5 @@
-//! The one hot loop: dot products of a query with every row of a contiguous row-major matrix.
+//! The one hot loop: dot products of a query with every row of a contiguous row-major matrix (and the
+//! L2 normalisation built on the same dot product).
 //!
 //! Plain Rust, written with 32 independent accumulators so the compiler can keep them in vector registers;
 //! on x86-64 the same code is also compiled for AVX2+FMA and for AVX-512, and the best one the CPU has is
@@ -70,6 +71,18 @@ pub(crate) fn dots(matrix: &[f32], dim: usize, query: &[f32], out: &mut [f32]) {
 /// Dot product of two equally long slices.
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     dot_lanes(a, b, false)
+}
+
+/// `v` scaled to unit length; zeros when its length is zero or not finite (such a key matches nothing).
+pub(crate) fn unit(mut v: Vec<f32>) -> Vec<f32> {
+    let norm = dot(&v, &v).sqrt();
+    let scale = if norm > 0.0 && norm.is_finite() {
+        1.0 / norm
+    } else {
+        0.0
+    };
+    v.iter_mut().for_each(|x| *x *= scale);
+    v
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@
 //! read the clock except to name a quarantined file, or lose a stored association silently.
 
 mod associations;
+mod calibration;
 mod cosine;
 mod kernel;
 mod paper;

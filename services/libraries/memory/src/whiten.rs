@@ -7,7 +7,7 @@
 //! λ keeps Σ near a multiple of the identity (plain centred cosine at λ = 1). Only the largest principal
 //! directions are kept (at most [`MAX_COMPONENTS`]): along the others the gain is close to 1 anyway.
 
-use crate::kernel;
+use crate::{kernel, Associations};
 
 /// At most this many keys (spread evenly over the stored ones) estimate the covariance.
 pub const FIT_SAMPLE: usize = 64;
@@ -24,7 +24,21 @@ pub struct Whitening {
     gains: Vec<f32>,
 }
 
+/// Indices of at most `max` of `of`, spread evenly.
+pub fn spread(of: &[usize], max: usize) -> Vec<usize> {
+    if of.len() <= max {
+        return of.to_vec();
+    }
+    (0..max).map(|t| of[t * of.len() / max]).collect()
+}
+
 impl Whitening {
+    /// Fits the transform on at most [`FIT_SAMPLE`] of the keys of `set` numbered in `keys`, spread evenly.
+    pub fn fit_sampled(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Self> {
+        let sample = spread(keys, FIT_SAMPLE);
+        Self::fit(sample.iter().map(|&j| set.key(j)), set.dim(), shrinkage)
+    }
+
     /// Fits the transform on `keys` (each of `dim` floats; normalised to unit length here). `None` with fewer
     /// than two keys or when all keys are equal.
     pub fn fit<'a>(
