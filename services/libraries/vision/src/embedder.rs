@@ -206,7 +206,40 @@ impl Embedder {
     }
 
     /// What [`Self::load`] does for one concrete engine (the spec's `execution` is not `auto`).
+    ///
+    /// A model OpenVINO loaded from its compiled-model cache has been seen to give all-NaN features where the
+    /// same model compiled afresh is right (an AMX Xeon, DINOv2 in bf16), so such a load is done again with that
+    /// cache emptied (it is moved aside first: a process reading it keeps its open files) before the engine is
+    /// given up.
     fn load_engine(spec: ModelSpec, options: &EmbedderOptions) -> Result<Self> {
+        let first = Self::load_engine_once(spec.clone(), options);
+        let (Err(e @ VisionError::NonFinite { .. }), true, Some(dir)) =
+            (&first, spec.execution.is_openvino(), &options.graph_cache)
+        else {
+            return first;
+        };
+        let cache = crate::graph::openvino_cache_dir(dir);
+        tracing::warn!(error = %e, cache = %cache.display(), "compiling the model again with OpenVINO's model cache emptied");
+        let aside = cache.with_extension(format!("stale-{}", std::process::id()));
+        match std::fs::rename(&cache, &aside) {
+            Ok(()) => {
+                if let Err(e) = std::fs::remove_dir_all(&aside) {
+                    tracing::warn!(path = %aside.display(), error = %e, "cannot remove the old OpenVINO cache");
+                }
+                Self::load_engine_once(spec, options)
+            }
+            // Someone else emptied it first, or it cannot be moved: compile without it.
+            Err(_) => Self::load_engine_once(
+                spec,
+                &EmbedderOptions {
+                    graph_cache: None,
+                    ..options.clone()
+                },
+            ),
+        }
+    }
+
+    fn load_engine_once(spec: ModelSpec, options: &EmbedderOptions) -> Result<Self> {
         let path = spec.resolved_path();
         check_model_file(&spec, &path)?;
         let environment = crate::runtime::environment(options.runtime_library.as_deref())?;
@@ -518,7 +551,18 @@ fn run_model(
         .try_extract_tensor::<f32>()
         .map_err(|e| fail(format!("output `{name}`: {e}")))?;
     select_features(spec.feature, shape, data, batch, spec.dim, out)
-        .map_err(|m| fail(format!("output `{name}`: {m}")))
+        .map_err(|m| fail(format!("output `{name}`: {m}")))?;
+    // A reduced-precision engine can overflow inside the graph (OpenVINO's bf16 on some CPUs gives DINOv2 all-NaN
+    // features); such a vector must never be published or taught, and `auto` must pass that engine over.
+    if let Some(index) = out.iter().position(|v| !v.is_finite()) {
+        return Err(VisionError::NonFinite {
+            model: spec.name.clone(),
+            engine: spec.execution,
+            value: out[index],
+            index,
+        });
+    }
+    Ok(())
 }
 
 /// Loads a graph saved by an earlier optimising load, with rewrites off (it is already rewritten). Anything

@@ -128,6 +128,22 @@ pub enum VisionError {
         /// What ONNX Runtime said.
         message: String,
     },
+    /// The model ran but gave a feature value that is NaN or infinite: a reduced-precision engine that overflows
+    /// inside the graph, or a broken model. Such a vector is never returned.
+    #[error(
+        "model `{model}`: engine {engine} gave a non-finite feature value ({value} at index {index}); \
+         run it as {model}@cpu or {model}@auto"
+    )]
+    NonFinite {
+        /// Name of the model spec.
+        model: String,
+        /// The engine that ran it.
+        engine: crate::Execution,
+        /// The first bad value.
+        value: f32,
+        /// Its index in the output buffer.
+        index: usize,
+    },
 }
 
 /// Result with [`VisionError`].

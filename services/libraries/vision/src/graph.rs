@@ -1,7 +1,7 @@
 //! What the embedder checks and builds around an ONNX Runtime session: the model file, the session options,
 //! the graph's signature against the spec, and picking the feature out of an output tensor.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
@@ -79,6 +79,11 @@ pub(crate) fn build_session(
 /// of a single request, `threads` threads, and no pinning of them to cores (pinned threads would fight the other
 /// agents' for the same cores instead of moving to an idle one). With a graph cache, OpenVINO keeps its compiled
 /// model there: a restarted agent then loads DINOv2 in about 0.6 s instead of 3 s.
+/// Where OpenVINO keeps its compiled models inside the graph cache `dir`.
+pub(crate) fn openvino_cache_dir(dir: &Path) -> PathBuf {
+    dir.join("openvino")
+}
+
 fn openvino_options(options: &EmbedderOptions, execution: Execution) -> Vec<(String, String)> {
     let precision = match execution {
         Execution::OpenvinoF32 => "f32",
@@ -92,7 +97,10 @@ fn openvino_options(options: &EmbedderOptions, execution: Execution) -> Vec<(Str
         "ENABLE_CPU_PINNING": "NO",
     });
     if let Some(dir) = &options.graph_cache {
-        cpu["CACHE_DIR"] = dir.join("openvino").to_string_lossy().into_owned().into();
+        cpu["CACHE_DIR"] = openvino_cache_dir(dir)
+            .to_string_lossy()
+            .into_owned()
+            .into();
     }
     vec![(
         format!("{}.load_config", crate::runtime::OPENVINO_EP),

@@ -64,6 +64,23 @@ fn runs_here(model: &str) -> bool {
     }
 }
 
+/// `model` loaded, where its engine runs on this CPU and gives finite features; otherwise prints why it is
+/// skipped. An engine that gives NaN (OpenVINO's bf16 for DINOv2 on some CPUs) is refused at load, never returned:
+/// the comparison with Python onnxruntime checks that the engine, not this crate, is the cause.
+fn load_variant(model: &str) -> Option<Embedder> {
+    if !runs_here(model) {
+        return None;
+    }
+    match Embedder::load(spec(model), &EmbedderOptions::default()) {
+        Ok(embedder) => Some(embedder),
+        Err(e @ VisionError::NonFinite { .. }) => {
+            eprintln!("skipped: {model} gives non-finite features on this CPU ({e})");
+            None
+        }
+        Err(e) => panic!("{e}"),
+    }
+}
+
 fn spec(name: &str) -> ModelSpec {
     ModelRegistry::builtin()
         .select(name)
@@ -187,8 +204,39 @@ fn matches_python_with(
 ) {
     let spec = spec(model).with_feature(feature);
     let output = spec.selected_output().to_owned();
-    let mut embedder = load_with(spec, options);
     let image = photo("chelsea.png");
+    let mut embedder = match Embedder::load(spec.clone(), options) {
+        Ok(embedder) => embedder,
+        Err(e @ VisionError::NonFinite { .. }) => {
+            // The engine's own failure, not this crate's: Python onnxruntime through the same engine, on the same
+            // tensor (preprocessed on the CPU engine, whose preprocessing is the same), must fail alike.
+            let mut cpu = load_with(spec.clone().with_engine(Execution::Cpu), options);
+            let mut input = vec![0.0; cpu.input_len()];
+            cpu.preprocess(image.frame(), &mut input)
+                .unwrap_or_else(|e| panic!("{e}"));
+            let raw = python_reference(
+                &spec.resolved_path(),
+                &output,
+                &input,
+                spec.input_size,
+                optimization,
+                spec.execution,
+            );
+            assert!(
+                raw.iter().any(|v| !v.is_finite()),
+                "{model}: the embedder refused {} ({e}) but Python onnxruntime through it gives finite features \
+                 (first values {:?})",
+                spec.execution,
+                &raw[..raw.len().min(4)]
+            );
+            eprintln!(
+                "skipped: {} gives non-finite features for {model} on this CPU, in Python onnxruntime too ({e})",
+                spec.execution
+            );
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    };
     let mut input = vec![0.0; embedder.input_len()];
     embedder
         .preprocess(image.frame(), &mut input)
@@ -333,9 +381,9 @@ fn bf16_features_stay_close_to_fp32() {
 /// A variant's features (int8 file, bf16 execution) stay close to the fp32 model's on every sample photo (the
 /// cost of its rounding; what it costs in recognition is the evaluation tool's question).
 fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bound: f64) {
-    if !runs_here(variant_model) {
+    let Some(mut variant) = load_variant(variant_model) else {
         return;
-    }
+    };
     let names = [
         "astronaut.png",
         "chelsea.png",
@@ -345,7 +393,6 @@ fn variant_features_stay_close_to_fp32(fp32_model: &str, variant_model: &str, bo
         "rocket.jpg",
     ];
     let mut fp32 = load(spec(fp32_model).with_engine(Execution::Cpu));
-    let mut variant = load(spec(variant_model));
     let mut lowest = (f64::MAX, "");
     for name in names {
         let p = photo(name);
@@ -383,10 +430,9 @@ fn two_views_of_a_scene_are_closer_than_different_scenes() {
     ];
     let photos: Vec<RgbImage> = names.iter().map(|n| photo(n)).collect();
     for model in MODELS {
-        if !runs_here(model) {
+        let Some(mut embedder) = load_variant(model) else {
             continue;
-        }
-        let mut embedder = load(spec(model));
+        };
         let features: Vec<Vec<f32>> = photos
             .iter()
             .map(|p| {
@@ -533,7 +579,8 @@ fn a_corrupt_model_file_is_a_clear_error() {
 }
 
 /// A load saves its optimised graph; the next load uses it and gives the very same features; a corrupt saved
-/// graph is discarded and the model loaded as if there were none.
+/// graph is discarded and the model loaded as if there were none. ONNX Runtime's CPU engine is the one that
+/// saves a rewritten graph (OpenVINO, which `auto` picks on a CPU with bf16 units, keeps its own compiled cache).
 #[test]
 fn the_saved_optimised_graph_gives_the_same_features_and_a_corrupt_one_is_replaced() {
     let cache = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
@@ -547,9 +594,12 @@ fn the_saved_optimised_graph_gives_the_same_features_and_a_corrupt_one_is_replac
     };
     let p = photo("coffee.png");
     let embed = |options: &EmbedderOptions| {
-        load_with(spec("efficientnet-lite0"), options)
-            .embed_rgb(&p.data, p.width, p.height)
-            .unwrap_or_else(|e| panic!("{e}"))
+        load_with(
+            spec("efficientnet-lite0").with_engine(Execution::Cpu),
+            options,
+        )
+        .embed_rgb(&p.data, p.width, p.height)
+        .unwrap_or_else(|e| panic!("{e}"))
     };
     let saved = || -> Vec<PathBuf> {
         std::fs::read_dir(cache.path())
