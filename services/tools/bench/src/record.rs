@@ -42,3 +42,47 @@ pub struct Run {
     /// This run's full markdown (tables and notes), shown under the summary.
     pub report: String,
 }
+
+impl Run {
+    /// A run of `benchmark` starting now on this machine, measured by `command`; its figures and report follow.
+    pub fn begin(benchmark: &str, title: &str, command: String) -> Self {
+        Self {
+            benchmark: benchmark.to_owned(),
+            title: title.to_owned(),
+            date: crate::repo::utc_now(),
+            machine: crate::machine::describe(),
+            command,
+            figures: Vec::new(),
+            report: String::new(),
+        }
+    }
+}
+
+impl Figure {
+    /// A figure without a goal.
+    pub fn plain(name: impl Into<String>, value: f64, unit: &str) -> Self {
+        Self {
+            name: name.into(),
+            value,
+            unit: unit.to_owned(),
+            goal: None,
+        }
+    }
+
+    /// A figure with its goal, met or not.
+    pub fn with_goal(
+        name: impl Into<String>,
+        value: f64,
+        unit: &str,
+        goal: &str,
+        met: bool,
+    ) -> Self {
+        Self {
+            goal: Some(Goal {
+                text: goal.to_owned(),
+                met,
+            }),
+            ..Self::plain(name, value, unit)
+        }
+    }
+}

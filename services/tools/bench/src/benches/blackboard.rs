@@ -1,8 +1,535 @@
-//! Placeholder until ported.
+//! Cross-process write→trigger latency of the blackboard for a 1,552-byte feature entry and a 921,600-byte frame
+//! entry (≥ 10,000 writes each), the CPU use of an idle subscriber, and the floor under both: one process waking
+//! another through a pipe.
+//!
+//! Besides the writes at 1 kHz it runs the feature entry at a camera's pace (one write every 33 ms, where every
+//! wake-up finds an idle, cold CPU) with the pipe floor at the same pace, and splits every latency in three stages
+//! by the daemon's own stamp on the entry. Where /dev/cpu_dma_latency is writable the whole set runs again with
+//! `blackboardd --cpu-wake-latency-us 0`, and once more with the daemon, writer and reader on CPU 0.
 
-use crate::record::Run;
+use std::fmt::Write;
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use harness::{Proc, TestDomain};
+use serde::Deserialize;
+
+use crate::record::{Figure, Run};
+use crate::summary::thousands;
+
+/// Write→trigger latency of the blackboard between processes, the idle subscriber and the pipe floor.
+#[derive(Parser, Debug)]
+#[command(name = "bench blackboard")]
+struct Args {
+    /// Writes per entry kind at the fast pace.
+    #[arg(long, default_value_t = 10_000)]
+    count: u64,
+    /// Microseconds between two writes at the fast pace.
+    #[arg(long = "pause-us", default_value_t = 1000)]
+    pause_us: u64,
+    /// Writes at a camera's pace (one every 33 ms).
+    #[arg(long = "slow-count", default_value_t = 300)]
+    slow_count: u64,
+    /// Seconds the idle subscriber waits.
+    #[arg(long = "idle-seconds", default_value_t = 10.0)]
+    idle_seconds: f64,
+}
+
+/// A camera's pace: one write every 33 ms.
+const SLOW_PAUSE_US: u64 = 33_000;
+
+/// `bbprobe bench-read`'s result.
+#[derive(Debug, Deserialize)]
+struct Latency {
+    n: u64,
+    p50_us: f64,
+    p90_us: f64,
+    p99_us: f64,
+    max_us: f64,
+    stages: Stages,
+}
+
+#[derive(Debug, Deserialize)]
+struct Stages {
+    to_daemon: Stage,
+    to_wake: Stage,
+    to_hand: Stage,
+}
+
+#[derive(Debug, Deserialize)]
+struct Stage {
+    p50_us: f64,
+    p99_us: f64,
+}
+
+/// `bbprobe wake-floor`'s result.
+#[derive(Debug, Deserialize)]
+struct Floor {
+    p50_us: f64,
+    p90_us: f64,
+    p99_us: f64,
+    max_us: f64,
+}
+
+/// `bbprobe idle`'s result.
+#[derive(Debug, Deserialize)]
+struct Idle {
+    wall_s: f64,
+    cpu_s: f64,
+    cpu_percent: f64,
+}
+
+/// One daemon's measurements: both kinds at the fast pace, features at a camera's pace, and the pipe floor at
+/// both paces.
+struct Set {
+    feat: Latency,
+    frame: Latency,
+    slow: Latency,
+    floor: Floor,
+    slow_floor: Floor,
+}
 
 /// Runs the benchmark with its own command-line options.
-pub fn run(_args: &[String]) -> anyhow::Result<Run> {
-    anyhow::bail!("not ported yet")
+pub fn run(args: &[String]) -> anyhow::Result<Run> {
+    let a = Args::try_parse_from(super::argv("bench blackboard", args))?;
+    let root = crate::repo::root()?;
+    let mut run = Run::begin(
+        "blackboard",
+        "Blackboard latency",
+        crate::repo::command_line("blackboard", args),
+    );
+    crate::repo::build_release(&root, &["--bin", "blackboardd", "--bin", "bbprobe"])?;
+    crate::repo::need_binaries(&harness::bin_dir(), &["blackboardd", "bbprobe"])?;
+    let logs = crate::repo::tempdir("bench-blackboard")?;
+    let td = TestDomain::new("benchbb");
+
+    let daemon = start_daemon(&td, &[], &logs.path.join("daemon.log"))?;
+    let (feat, frame, slow) = latencies(&td, &a)?;
+    eprintln!("[bench] idle subscriber for {} s…", a.idle_seconds);
+    let idle: Idle = probe(&td, &["idle", "--seconds", &a.idle_seconds.to_string()])?;
+    eprintln!(
+        "[bench] the floor: one process waking another through a pipe, {} times…",
+        a.count
+    );
+    let (floor, slow_floor) = floors(&td, &a)?;
+    let base = Set {
+        feat,
+        frame,
+        slow,
+        floor,
+        slow_floor,
+    };
+    stop(daemon);
+
+    // The same again with the daemon holding a CPU wake-up latency request of 0 µs (idle CPUs poll instead of
+    // halting), where this user may make one.
+    let (mut qos, mut pinned) = (None, None);
+    if dma_latency_writable() {
+        let daemon = start_daemon(
+            &td,
+            &["--cpu-wake-latency-us", "0"],
+            &logs.path.join("daemon-qos.log"),
+        )?;
+        eprintln!("[bench] again with blackboardd --cpu-wake-latency-us 0…");
+        qos = Some(set(&td, &a)?);
+        stop(daemon);
+        // Every process started from here on inherits this process's CPU set.
+        match pin_to_cpu0() {
+            Ok(()) => {
+                let log = logs.path.join("daemon-pinned.log");
+                let daemon = start_daemon(&td, &["--cpu-wake-latency-us", "0"], &log)?;
+                eprintln!("[bench] again with the daemon, the writer and the reader on CPU 0…");
+                pinned = Some(set(&td, &a)?);
+                stop(daemon);
+            }
+            Err(e) => eprintln!("[bench] cannot pin to CPU 0 ({e}): the run on one CPU is skipped"),
+        }
+    } else {
+        eprintln!(
+            "[bench] /dev/cpu_dma_latency is not writable here: the run with a wake-up latency request is skipped"
+        );
+    }
+
+    run.report = report(&a, &base, &idle, qos.as_ref(), pinned.as_ref());
+    run.figures = figures(&base, &idle, qos.as_ref());
+    Ok(run)
+}
+
+/// Starts the daemon with `args`, its log in `log`.
+fn start_daemon(td: &TestDomain, args: &[&str], log: &Path) -> anyhow::Result<Proc> {
+    let mut daemon = td.spawn_logged("blackboardd", args, log);
+    // The probes wait for the daemon themselves; this only catches one that cannot start at all.
+    std::thread::sleep(Duration::from_millis(200));
+    if !daemon.alive() {
+        let log_text = std::fs::read_to_string(log).unwrap_or_default();
+        anyhow::bail!("blackboardd {} did not start:\n{log_text}", args.join(" "));
+    }
+    Ok(daemon)
+}
+
+fn stop(mut daemon: Proc) {
+    daemon.terminate(Duration::from_secs(10));
+}
+
+/// The three latency runs of one daemon: features and frames at the fast pace, features at a camera's pace.
+fn latencies(td: &TestDomain, a: &Args) -> anyhow::Result<(Latency, Latency, Latency)> {
+    Ok((
+        latency(td, "features", a.count, a.pause_us)?,
+        latency(td, "frame", a.count, a.pause_us)?,
+        latency(td, "features", a.slow_count, SLOW_PAUSE_US)?,
+    ))
+}
+
+/// The pipe floor at the fast pace and at a camera's pace.
+fn floors(td: &TestDomain, a: &Args) -> anyhow::Result<(Floor, Floor)> {
+    let floor = |n: u64, p: u64| {
+        probe(
+            td,
+            &[
+                "wake-floor",
+                "--count",
+                &n.to_string(),
+                "--pause-us",
+                &p.to_string(),
+            ],
+        )
+    };
+    Ok((
+        floor(a.count, a.pause_us)?,
+        floor(a.slow_count, SLOW_PAUSE_US)?,
+    ))
+}
+
+fn set(td: &TestDomain, a: &Args) -> anyhow::Result<Set> {
+    let (feat, frame, slow) = latencies(td, a)?;
+    let (floor, slow_floor) = floors(td, a)?;
+    Ok(Set {
+        feat,
+        frame,
+        slow,
+        floor,
+        slow_floor,
+    })
+}
+
+/// `count` writes of `kind`, one every `pause_us`: a reader started first, the writer once it listens.
+fn latency(td: &TestDomain, kind: &str, count: u64, pause_us: u64) -> anyhow::Result<Latency> {
+    let key = format!("bench-{kind}-{pause_us}");
+    let (n, p) = (count.to_string(), pause_us.to_string());
+    eprintln!("[bench] {kind}: {count} writes, one every {pause_us} µs…");
+    let mut reader = td.spawn_piped(
+        "bbprobe",
+        &["bench-read", "--kind", kind, "--key", &key, "--count", &n],
+    );
+    // Its first line says it listens.
+    reader
+        .read_line()
+        .with_context(|| format!("bbprobe bench-read ({kind}) ended before it listened"))?;
+    let writer = td.run(
+        "bbprobe",
+        &[
+            "bench-write",
+            "--kind",
+            kind,
+            "--key",
+            &key,
+            "--count",
+            &n,
+            "--pause-us",
+            &p,
+        ],
+    );
+    anyhow::ensure!(
+        writer.code == Some(0),
+        "bbprobe bench-write ({kind}) failed: {}",
+        writer.stderr
+    );
+    // The reader gives up by itself after 120 s (its --max-seconds).
+    let (code, rest) = reader.finish(Duration::from_secs(150));
+    anyhow::ensure!(
+        code == Some(0),
+        "bbprobe bench-read ({kind}) failed (exit {code:?})"
+    );
+    last_json(&rest).with_context(|| format!("bbprobe bench-read ({kind})"))
+}
+
+/// Runs `bbprobe ARGS` to the end and reads its last line.
+fn probe<T: serde::de::DeserializeOwned>(td: &TestDomain, args: &[&str]) -> anyhow::Result<T> {
+    let out = td.run("bbprobe", args);
+    anyhow::ensure!(
+        out.code == Some(0),
+        "bbprobe {} failed: {}",
+        args.join(" "),
+        out.stderr
+    );
+    last_json(&out.stdout).with_context(|| format!("bbprobe {}", args.join(" ")))
+}
+
+fn last_json<T: serde::de::DeserializeOwned>(out: &str) -> anyhow::Result<T> {
+    let line = out
+        .lines()
+        .rfind(|l| !l.trim().is_empty())
+        .context("printed nothing")?;
+    serde_json::from_str(line).with_context(|| format!("unexpected output {line:?}"))
+}
+
+/// Whether this user may write /dev/cpu_dma_latency (the daemon's `--cpu-wake-latency-us` needs it). Only asks:
+/// opening the file would itself make a wake-up latency request.
+fn dma_latency_writable() -> bool {
+    // SAFETY: access(2) on a NUL-terminated path; it reads nothing else.
+    unsafe { libc::access(c"/dev/cpu_dma_latency".as_ptr(), libc::W_OK) == 0 }
+}
+
+/// Puts this process, and so every child it starts afterwards, on CPU 0 (what `taskset -c 0` does).
+fn pin_to_cpu0() -> std::io::Result<()> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity get a valid pointer and its size.
+    let ok = unsafe {
+        let mut cpus: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(0, &mut cpus);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &cpus) == 0
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// The headline figures: the unassisted daemon against its targets, the idle subscriber, and with the wake-up
+/// latency request where it ran.
+fn figures(base: &Set, idle: &Idle, qos: Option<&Set>) -> Vec<Figure> {
+    let ratio = ratio(base);
+    let mut figures = vec![
+        Figure::with_goal(
+            "features p50",
+            base.feat.p50_us,
+            "µs",
+            "≤ 50 µs",
+            base.feat.p50_us <= 50.0,
+        ),
+        Figure::with_goal(
+            "features p99",
+            base.feat.p99_us,
+            "µs",
+            "≤ 100 µs",
+            base.feat.p99_us <= 100.0,
+        ),
+        Figure::with_goal(
+            "frame p50",
+            base.frame.p50_us,
+            "µs",
+            "≤ 50 µs",
+            base.frame.p50_us <= 50.0,
+        ),
+        Figure::with_goal(
+            "frame p99",
+            base.frame.p99_us,
+            "µs",
+            "≤ 100 µs",
+            base.frame.p99_us <= 100.0,
+        ),
+        Figure::with_goal(
+            "frame p50 / features p50",
+            ratio,
+            "×",
+            "≤ 1.2",
+            ratio <= 1.2,
+        ),
+        Figure::plain(
+            "features p50 at a camera's pace (33 ms)",
+            base.slow.p50_us,
+            "µs",
+        ),
+        Figure::plain("pipe floor p50 (one wake-up)", base.floor.p50_us, "µs"),
+        Figure::plain("idle subscriber CPU", idle.cpu_percent, "%"),
+    ];
+    if let Some(q) = qos {
+        figures.push(Figure::with_goal(
+            "features p50, daemon with --cpu-wake-latency-us 0",
+            q.feat.p50_us,
+            "µs",
+            "≤ 50 µs",
+            q.feat.p50_us <= 50.0,
+        ));
+        figures.push(Figure::with_goal(
+            "features p99, daemon with --cpu-wake-latency-us 0",
+            q.feat.p99_us,
+            "µs",
+            "≤ 100 µs",
+            q.feat.p99_us <= 100.0,
+        ));
+    }
+    figures
+}
+
+fn ratio(s: &Set) -> f64 {
+    if s.feat.p50_us != 0.0 {
+        s.frame.p50_us / s.feat.p50_us
+    } else {
+        f64::NAN
+    }
+}
+
+/// The run's markdown: the latency table, the floor, the stages and the idle subscriber.
+fn report(a: &Args, base: &Set, idle: &Idle, qos: Option<&Set>, pinned: Option<&Set>) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "Write→trigger latency between two processes, {} writes each (writer stamps the sample, reader wakes on",
+        a.count
+    );
+    md.push_str(
+        "the trigger and holds the sample); the frame writer touches only its header, so the difference is the \
+         transport.\n\n",
+    );
+    md.push_str("| entry | bytes | samples | p50 µs | p90 µs | p99 µs | max µs |\n");
+    md.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
+    let mut rows: Vec<(&str, i64, &Latency)> = vec![
+        ("features (384 f32)", 1552, &base.feat),
+        ("frame 640×480 RGB", 921_600, &base.frame),
+    ];
+    if let Some(q) = qos {
+        rows.push((
+            "features, daemon with `--cpu-wake-latency-us 0`",
+            1552,
+            &q.feat,
+        ));
+        rows.push((
+            "frame, daemon with `--cpu-wake-latency-us 0`",
+            921_600,
+            &q.frame,
+        ));
+    }
+    if let Some(p) = pinned {
+        rows.push((
+            "features, `--cpu-wake-latency-us 0`, all three on CPU 0",
+            1552,
+            &p.feat,
+        ));
+        rows.push((
+            "frame, `--cpu-wake-latency-us 0`, all three on CPU 0",
+            921_600,
+            &p.frame,
+        ));
+    }
+    for (name, size, r) in rows {
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            thousands(size),
+            thousands(r.n as i64),
+            r.p50_us,
+            r.p90_us,
+            r.p99_us,
+            r.max_us
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nFrame p50 / feature p50 = {:.2} (goal ≤ 1.2). Targets: p50 ≤ 50 µs, p99 ≤ 100 µs.",
+        ratio(base)
+    );
+    if qos.is_some() {
+        md.push_str(
+            "\n`--cpu-wake-latency-us 0` makes the daemon hold a Linux PM QoS request (`/dev/cpu_dma_latency`) while \
+             it runs:\nidle CPUs poll instead of halting, so no wake-up waits for a halted vCPU — at the price of idle \
+             CPUs that\nstay busy (the host sees both vCPUs at 100 %; on bare metal, power). It is off by default.\n",
+        );
+    }
+    if pinned.is_some() {
+        md.push_str(
+            "\n*All three on CPU 0*: the daemon, the writer and the reader started with `taskset -c 0` (in a process \
+             set:\n`cpus = [0]` on those agents), so each wake-up hands the CPU to a process on the same CPU instead \
+             of waking\nthe other one, and the entry's bytes stay in that CPU's caches.\n",
+        );
+    }
+    let f = &base.floor;
+    let _ = writeln!(
+        md,
+        "\nThe floor on this machine (`bbprobe wake-floor`: one process waking another through a pipe, no iceoryx2, \
+         same pacing): p50 {:.1} µs, p90 {:.1}, p99 {:.1}, max {:.1}. A write→trigger crosses two such wake-ups \
+         (writer → daemon → reader).",
+        f.p50_us, f.p90_us, f.p99_us, f.max_us
+    );
+    md.push_str(
+        "\nWhere the time goes, split by the daemon's own stamp on the entry (one clock): *to daemon* = writer's \
+         stamp →\naccepted (publish, request, waking the daemon, its decision); *to wake* = accepted → the reader's \
+         wait returned\n(table update, trigger, waking the reader); *to hand* = woken → sample in hand (table read, \
+         receive).\n\n",
+    );
+    md.push_str(
+        "| run | total p50 µs | to daemon p50 / p99 | to wake p50 / p99 | to hand p50 / p99 | pipe floor p50 / p99 \
+         (one wake-up) |\n|---|---:|---:|---:|---:|---:|\n",
+    );
+    let pause = a.pause_us;
+    let mut runs: Vec<(String, &Latency, &Floor)> = vec![
+        (
+            format!("features, one write every {pause} µs"),
+            &base.feat,
+            &base.floor,
+        ),
+        (
+            format!("frame, one write every {pause} µs"),
+            &base.frame,
+            &base.floor,
+        ),
+        (
+            format!(
+                "features, one write every 33 ms ({} writes, a camera's pace)",
+                a.slow_count
+            ),
+            &base.slow,
+            &base.slow_floor,
+        ),
+    ];
+    for (label, s) in [
+        ("with the wake-up latency request", qos),
+        ("request + all on CPU 0", pinned),
+    ] {
+        if let Some(s) = s {
+            runs.push((
+                format!("{label}: features, every {pause} µs"),
+                &s.feat,
+                &s.floor,
+            ));
+            runs.push((
+                format!("{label}: frame, every {pause} µs"),
+                &s.frame,
+                &s.floor,
+            ));
+            runs.push((
+                format!("{label}: features, every 33 ms"),
+                &s.slow,
+                &s.slow_floor,
+            ));
+        }
+    }
+    let cell = |s: &Stage| format!("{:.1} / {:.1}", s.p50_us, s.p99_us);
+    for (name, r, fl) in runs {
+        let st = &r.stages;
+        let _ = writeln!(
+            md,
+            "| {name} | {:.1} | {} | {} | {} | {:.1} / {:.1} |",
+            r.p50_us,
+            cell(&st.to_daemon),
+            cell(&st.to_wake),
+            cell(&st.to_hand),
+            fl.p50_us,
+            fl.p99_us
+        );
+    }
+    md.push_str(
+        "\nAt a camera's pace every wake-up finds an idle CPU whose caches and TLB have gone cold (this VM's vCPUs \
+         halt);\nthe pipe floor grows the same way, so the comparison with the floor holds at both paces.\n",
+    );
+    let _ = writeln!(
+        md,
+        "\nIdle subscriber: {:.1} ms of CPU in {:.1} s ({:.3} %).",
+        idle.cpu_s * 1e3,
+        idle.wall_s,
+        idle.cpu_percent
+    );
+    md
 }
