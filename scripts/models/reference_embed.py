@@ -112,7 +112,7 @@ def main() -> None:
                    if d.ep_name == "OpenVINOExecutionProvider" and d.ep_metadata.get("ov_device") == "CPU"]
         if not devices:
             fail("the OpenVINO plugin offers no CPU device")
-        # The vision crate's settings (services/vision/src/graph.rs, openvino_options).
+        # The vision crate's settings (services/libraries/vision/src/graph.rs, openvino_options).
         cpu = {"INFERENCE_PRECISION_HINT": args.precision, "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": "1",
                "INFERENCE_NUM_THREADS": str(max(1, args.threads)), "ENABLE_CPU_PINNING": "NO"}
         opts.add_provider_for_devices(devices[:1], {"load_config": json.dumps({"CPU": cpu})})
