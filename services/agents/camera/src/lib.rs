@@ -65,8 +65,13 @@ impl FromStr for FrameSize {
         let height: u32 = h.trim().parse().map_err(|_| bad())?;
         let side = 1..=Self::MAX_SIDE;
         if !side.contains(&width) || !side.contains(&height) {
+            let empty = if width == 0 || height == 0 {
+                " is empty"
+            } else {
+                ""
+            };
             return Err(format!(
-                "frame size {s:?}: each side must be 1..={}",
+                "frame size {s:?}{empty}: each side must be 1..={}",
                 Self::MAX_SIDE
             ));
         }

@@ -21,7 +21,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use crate::stats::quantile;
 use anyhow::{bail, Context};
 use clap::Parser;
 use rand::rngs::StdRng;
@@ -32,7 +31,6 @@ use supervisor::connection;
 use supervisor::control::{self, AgentStatus, Request, Status};
 
 mod scenario;
-mod stats;
 mod storm;
 
 /// Kill agents of a supervised system at random and measure how fast they come back.
@@ -560,11 +558,11 @@ fn processes_of(domain: &Domain) -> Vec<u32> {
 /// Prints the result; returns whether the run passed.
 fn report(args: &Args, kills: &[Kill], problems: &[String], seed: u64) -> bool {
     let j = args.json;
-    let backs: Vec<Duration> = kills.iter().filter_map(|k| k.back).collect();
-    let ms = |d: Option<Duration>| d.map(|d| d.as_secs_f64() * 1e3);
-    let p50 = ms(quantile(&backs, 0.5));
-    let p90 = ms(quantile(&backs, 0.9));
-    let max = ms(backs.iter().max().copied());
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let backs: Vec<f64> = kills.iter().filter_map(|k| k.back).map(ms).collect();
+    let p50 = stats::quantile(&backs, 0.5);
+    let p90 = stats::quantile(&backs, 0.9);
+    let max = backs.iter().copied().reduce(f64::max);
     let daemon_kills = kills.iter().filter(|k| k.victim == "blackboardd").count();
     let not_back = kills.iter().filter(|k| k.back.is_none()).count();
     let mut problems = problems.to_vec();
@@ -585,10 +583,10 @@ fn report(args: &Args, kills: &[Kill], problems: &[String], seed: u64) -> bool {
         fmt(p90),
         fmt(max)
     );
-    let mut by_agent: BTreeMap<&str, Vec<Duration>> = BTreeMap::new();
+    let mut by_agent: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
     for k in kills {
         if let Some(b) = k.back {
-            by_agent.entry(k.victim.as_str()).or_default().push(b);
+            by_agent.entry(k.victim.as_str()).or_default().push(ms(b));
         }
     }
     for (name, v) in &by_agent {
@@ -596,8 +594,8 @@ fn report(args: &Args, kills: &[Kill], problems: &[String], seed: u64) -> bool {
             j,
             "chaos:   {name:<12} {:>2} kills, back p50 {} max {}",
             v.len(),
-            fmt(ms(quantile(v, 0.5))),
-            fmt(ms(v.iter().max().copied()))
+            fmt(stats::quantile(v, 0.5)),
+            fmt(v.iter().copied().reduce(f64::max))
         );
     }
     for p in &problems {
@@ -619,7 +617,7 @@ fn report(args: &Args, kills: &[Kill], problems: &[String], seed: u64) -> bool {
             .iter()
             .map(|k| {
                 json!({"victim": k.victim, "old_pid": k.old_pid, "new_pid": k.new_pid,
-                            "back_ms": ms(k.back)})
+                            "back_ms": k.back.map(ms)})
             })
             .collect();
         println!(

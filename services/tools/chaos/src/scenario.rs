@@ -1,6 +1,6 @@
-//! The replay scenario as the chaos test uses it (`scenario.json`, written by `scripts/scenario/make_scenario.py`):
-//! its steps, the question-only replay made of them, and which reply is right for each question once the whole
-//! dialogue has been taught.
+//! The replay scenario as the chaos test uses it (`scenario.json`, written by `scripts/scenario/make_scenario.py`,
+//! read by [`dialogue_follower::Scenario`]): the question-only replay made of its steps, and which reply is right
+//! for each question once the whole dialogue has been taught.
 //!
 //! After the whole scenario has been taught, a question's right reply is its own `expect` when that names the
 //! object; a question whose `expect` is "I have no idea." or `any_name` (asked before the object was named) is
@@ -8,27 +8,14 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use dialogue_follower::scenario::{Scenario, ScenarioError, Step, ANY_NAME, NO_IDEA};
 
-/// What cannot be read or built.
+/// Why the question-only replay cannot be built.
 #[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    /// The file cannot be read.
-    #[error("read {path}: {source}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// The file is not a scenario.
-    #[error("{path} is not a scenario file: {source}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: serde_json::Error,
-    },
+pub enum ReplayError {
+    /// The scenario cannot be read.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
     /// The question-only replay cannot be written.
     #[error("write the question replay in {path}: {source}")]
     Write {
@@ -42,36 +29,13 @@ pub enum ScenarioError {
     NoQuestion(PathBuf),
 }
 
-/// One step: an image shown for `step_seconds` while its wav plays once.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Step {
-    /// Source photo (the object).
-    pub photo: String,
-    /// What is said.
-    pub say: String,
-    /// The replies that count as right at this point of the dialogue.
-    pub expect: Vec<String>,
-    /// Image file, in `images/`.
-    pub image: String,
-    /// Sound file, in `audio/`.
-    pub wav: String,
-}
-
-/// A scenario: its folder and steps.
+/// A scenario and the folder that holds it with its `images/` and `audio/`.
 #[derive(Debug, Clone)]
-pub struct Scenario {
+pub struct ScenarioFolder {
     /// The folder holding `scenario.json`, `images/` and `audio/`.
     pub dir: PathBuf,
-    /// Seconds each step lasts.
-    pub step_seconds: f64,
-    /// The steps in order.
-    pub steps: Vec<Step>,
-}
-
-#[derive(Deserialize)]
-struct File {
-    step_seconds: f64,
-    steps: Vec<Step>,
+    /// The scenario.
+    pub scenario: Scenario,
 }
 
 /// A question of the question-only replay and the reply that is right once everything is taught.
@@ -85,31 +49,18 @@ pub struct Question {
     pub right: Option<String>,
 }
 
-const NO_IDEA: &str = "I have no idea.";
-const ANY_NAME: &str = "any_name";
-
-impl Scenario {
+impl ScenarioFolder {
     /// Reads `scenario.json` (its folder holds the images and sounds).
-    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
+    pub fn load(path: &Path) -> Result<Self, ReplayError> {
+        Ok(Self::of(path, Scenario::load(path)?))
     }
 
-    /// Parses the text of `path`.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ScenarioError> {
-        let f: File = serde_json::from_str(text).map_err(|source| ScenarioError::Parse {
-            path: path.to_owned(),
-            source,
-        })?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Ok(Self {
-            dir,
-            step_seconds: f.step_seconds,
-            steps: f.steps,
-        })
+    /// The scenario read from the file `path`.
+    fn of(path: &Path, scenario: Scenario) -> Self {
+        Self {
+            dir: path.parent().map(Path::to_path_buf).unwrap_or_default(),
+            scenario,
+        }
     }
 
     /// The "What is this?" steps in order, each with the reply that is right after the whole dialogue.
@@ -121,13 +72,14 @@ impl Scenario {
                 .find(|e| e.as_str() != NO_IDEA && e.as_str() != ANY_NAME)
                 .cloned()
         };
-        self.steps
+        let steps = &self.scenario.steps;
+        steps
             .iter()
             .enumerate()
             .filter(|(_, s)| is_question(s))
             .map(|(i, s)| {
                 let right = names(s).or_else(|| {
-                    self.steps[i + 1..]
+                    steps[i + 1..]
                         .iter()
                         .filter(|l| is_question(l) && l.photo == s.photo)
                         .find_map(names)
@@ -143,12 +95,12 @@ impl Scenario {
 
     /// Writes `dir/images/` and `dir/audio/` with links to the questions' images and sounds, numbered in order,
     /// so a camera folder source and a listener wav list replay only the questions. Returns the questions.
-    pub fn write_question_replay(&self, dir: &Path) -> Result<Vec<Question>, ScenarioError> {
+    pub fn write_question_replay(&self, dir: &Path) -> Result<Vec<Question>, ReplayError> {
         let questions = self.questions();
         if questions.is_empty() {
-            return Err(ScenarioError::NoQuestion(self.dir.join("scenario.json")));
+            return Err(ReplayError::NoQuestion(self.dir.join("scenario.json")));
         }
-        let err = |source| ScenarioError::Write {
+        let err = |source| ReplayError::Write {
             path: dir.to_owned(),
             source,
         };
@@ -160,7 +112,7 @@ impl Scenario {
             std::fs::create_dir_all(&d).map_err(err)?;
         }
         for (n, q) in questions.iter().enumerate() {
-            let step = &self.steps[q.step];
+            let step = &self.scenario.steps[q.step];
             for (sub, file) in [("images", &step.image), ("audio", &step.wav)] {
                 let ext = Path::new(file)
                     .extension()
@@ -196,9 +148,13 @@ mod tests {
       {"photo": "bike.png", "say": "What is this?", "expect": ["I have no idea."], "image": "s4.png", "wav": "s4.wav"}
     ]}"#;
 
+    fn parse(text: &str, path: &Path) -> Result<ScenarioFolder, ScenarioError> {
+        Scenario::parse(text, path).map(|s| ScenarioFolder::of(path, s))
+    }
+
     #[test]
     fn questions_get_the_reply_right_after_the_whole_dialogue() {
-        let s = Scenario::parse(TEXT, Path::new("/x/scenario.json")).unwrap();
+        let s = parse(TEXT, Path::new("/x/scenario.json")).unwrap();
         let q = s.questions();
         let right: Vec<_> = q.iter().map(|q| (q.step, q.right.as_deref())).collect();
         assert_eq!(
@@ -216,7 +172,7 @@ mod tests {
     #[test]
     fn the_question_replay_links_images_and_sounds_in_order() {
         let dir = tempfile::tempdir().unwrap();
-        let s = Scenario::parse(TEXT, &dir.path().join("scenario.json")).unwrap();
+        let s = parse(TEXT, &dir.path().join("scenario.json")).unwrap();
         let out = dir.path().join("q");
         s.write_question_replay(&out).unwrap();
         let target = std::fs::read_link(out.join("images/q02.jpg")).unwrap();
@@ -229,7 +185,7 @@ mod tests {
 
     #[test]
     fn bad_files_are_named() {
-        let e = Scenario::parse("{", Path::new("/x/s.json")).unwrap_err();
+        let e = parse("{", Path::new("/x/s.json")).unwrap_err();
         assert!(
             e.to_string().contains("/x/s.json is not a scenario file"),
             "{e}"

@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use crate::scenario::{named, Question, Scenario};
+use crate::scenario::{named, Question, ScenarioFolder};
 use anyhow::{bail, Context};
 use shared::{clock, Domain, Value};
 use supervisor::command_line::{split_words, CommandSpec};
@@ -32,7 +32,8 @@ fn say(json: bool, line: String) {
 
 /// What the check after the storm needs.
 pub struct Replay {
-    scenario: Scenario,
+    /// Seconds each step of the replay lasts.
+    step_seconds: f64,
     questions: Vec<Question>,
     memory: PathBuf,
     names: Vec<String>,
@@ -145,13 +146,14 @@ pub fn before_storm(
     space: &blackboard::Space,
     path: &Path,
 ) -> anyhow::Result<Replay> {
-    let scenario = Scenario::load(path)?;
+    let folder = ScenarioFolder::load(path)?;
+    let scenario = &folder.scenario;
     let memory = flag_value(&command_of(domain, CONTROLLER)?, "--memory")
         .map(PathBuf::from)
         .context("the controller's command line names no --memory file")?;
     let listener = command_of(domain, LISTENER)?;
     let camera = command_of(domain, CAMERA)?;
-    let pass = Duration::from_secs_f64(scenario.step_seconds * scenario.steps.len() as f64);
+    let pass = Duration::from_secs_f64(scenario.duration_s());
     say(
         json,
         format!(
@@ -187,7 +189,7 @@ pub fn before_storm(
         ),
     );
     let qdir = supervisor::paths::run_dir(domain).join("chaos-questions");
-    let questions = scenario.write_question_replay(&qdir)?;
+    let questions = folder.write_question_replay(&qdir)?;
     let images = format!("folder:{}", qdir.join("images").display());
     let audio = format!("wav:{}", qdir.join("audio/*.wav").display());
     send(
@@ -212,7 +214,7 @@ pub fn before_storm(
         ),
     );
     Ok(Replay {
-        scenario,
+        step_seconds: scenario.step_seconds,
         questions,
         memory,
         names,
@@ -243,7 +245,7 @@ pub fn after_storm(
         }
         Err(e) => problems.push(format!("after the storm: {e:#}")),
     }
-    let step = r.scenario.step_seconds;
+    let step = r.step_seconds;
     let mut follow = Follower::new(space);
     let restarted = send(
         domain,

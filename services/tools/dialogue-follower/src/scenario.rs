@@ -1,6 +1,7 @@
-//! The replay scenario (`scenario.json`, written by `scripts/make-scenario`) and the judgement of a followed
-//! dialogue against it: the k-th exchange answers the k-th step, so an exchange the scenario did not ask for (the
-//! robot reacting to its own voice, or one utterance heard as two) shows as a wrong or extra reply.
+//! The replay scenario (`scenario.json`, written by `scripts/make-scenario`), read here for every tool that uses
+//! it (this one and chaos), and the judgement of a followed dialogue against it: the k-th exchange answers the
+//! k-th step, so an exchange the scenario did not ask for (the robot reacting to its own voice, or one utterance
+//! heard as two) shows as a wrong or extra reply.
 
 use std::path::Path;
 
@@ -8,8 +9,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::exchange::Exchange;
 
-/// In `expect`: any answer naming a taught object, or "I have no idea." (the object was never named).
+/// In `expect`: any answer naming a taught object, or [`NO_IDEA`] (the object was never named).
 pub const ANY_NAME: &str = "any_name";
+
+/// The robot's reply to a question about an object it was never told the name of.
+pub const NO_IDEA: &str = "I have no idea.";
 
 /// One step of the scenario: what is shown and said, and which replies count as right.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -24,6 +28,10 @@ pub struct Step {
     /// Its view (plain, flip, crop, rotate).
     #[serde(default)]
     pub view: String,
+    /// The image shown, in the scenario's `images/`.
+    pub image: String,
+    /// The sound played, in the scenario's `audio/`.
+    pub wav: String,
 }
 
 /// The whole scenario.
@@ -50,7 +58,7 @@ pub enum ScenarioError {
         source: std::io::Error,
     },
     /// It is not a scenario.
-    #[error("{path} is not a scenario (run scripts/make-scenario): {source}")]
+    #[error("{path} is not a scenario file (run scripts/make-scenario): {source}")]
     Parse {
         /// The file.
         path: String,
@@ -68,13 +76,18 @@ pub enum ScenarioError {
 impl Scenario {
     /// Reads `path`.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let shown = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
-            path: shown.clone(),
+            path: path.display().to_string(),
             source,
         })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses `text`, the content of the file `path` (named in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ScenarioError> {
+        let shown = path.display().to_string();
         let scenario: Scenario =
-            serde_json::from_str(&text).map_err(|source| ScenarioError::Parse {
+            serde_json::from_str(text).map_err(|source| ScenarioError::Parse {
                 path: shown.clone(),
                 source,
             })?;
@@ -130,7 +143,7 @@ pub fn accepts(expect: &[String], reply: &str) -> bool {
     let reply_n = normalise(reply);
     expect.iter().any(|e| {
         if e == ANY_NAME {
-            reply_n == normalise("I have no idea.") || reply_n.starts_with("this is ")
+            reply_n == normalise(NO_IDEA) || reply_n.starts_with("this is ")
         } else {
             normalise(e) == reply_n
         }
@@ -193,6 +206,8 @@ mod tests {
             expect: expect.iter().map(|s| s.to_string()).collect(),
             photo: String::new(),
             view: String::new(),
+            image: String::new(),
+            wav: String::new(),
         }
     }
 

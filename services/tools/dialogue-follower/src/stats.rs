@@ -1,4 +1,4 @@
-//! Percentiles of a handful of latencies (tens of exchanges, so sorting is all it takes).
+//! Percentiles of a handful of latencies (tens of exchanges), by nearest rank ([`stats::quantile`]).
 
 use serde::Serialize;
 
@@ -18,18 +18,11 @@ pub struct Summary {
 impl Summary {
     /// The summary of `values`; `None` when there are none.
     pub fn of(values: &[f64]) -> Option<Self> {
-        if values.is_empty() {
-            return None;
-        }
-        let mut v = values.to_vec();
-        v.sort_by(f64::total_cmp);
-        // Nearest rank: the smallest value with at least q of the measurements at or below it.
-        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
         Some(Self {
-            n: v.len(),
-            p50: rank(0.5),
-            p90: rank(0.9),
-            max: v[v.len() - 1],
+            n: values.len(),
+            p50: stats::quantile(values, 0.5)?,
+            p90: stats::quantile(values, 0.9)?,
+            max: stats::quantile(values, 1.0)?,
         })
     }
 }

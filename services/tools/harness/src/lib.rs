@@ -1,8 +1,12 @@
-//! Harness for the multi-process tests in `tests/`: finds the workspace's built binaries, gives each test its own
-//! iceoryx2 domain, kills every child it started and checks that nothing is left in `/dev/shm`.
+//! The child-process kit of the multi-process tests in `tests/` and of the tools that start processes (stress).
 //!
-//! The binaries are the real ones (`cargo build --workspace` puts them beside the test executables); a test never
-//! substitutes an in-process imitation for a process.
+//! For tests: finds the workspace's built binaries, gives each test its own iceoryx2 domain ([`TestDomain`]),
+//! kills every child it started ([`Proc`]) and checks that nothing is left in `/dev/shm`. The binaries are the
+//! real ones (`cargo build --workspace` puts them beside the test executables); a test never substitutes an
+//! in-process imitation for a process.
+//!
+//! For tools: [`children::Children`], a set of children in process groups of their own with their logs, their
+//! output lines, their CPU time, and waits on deadlines that a Ctrl-C ends; dropping the set stops them all.
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::PathBuf;
@@ -11,6 +15,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use shared::Domain;
+
+pub mod children;
+
+pub use children::{ChildError, Children, LoggedChild};
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);
 
@@ -383,7 +391,7 @@ pub fn json_line(line: &str) -> serde_json::Value {
 pub fn wait_for_log(log: &std::path::Path, needle: &str, timeout: Duration) -> bool {
     let start = Instant::now();
     loop {
-        if std::fs::read_to_string(log).is_ok_and(|t| t.contains(needle)) {
+        if log_holds(log, needle) {
             return true;
         }
         if start.elapsed() >= timeout {
@@ -391,6 +399,11 @@ pub fn wait_for_log(log: &std::path::Path, needle: &str, timeout: Duration) -> b
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// Whether the log file `log` holds `needle` now (false while it cannot be read).
+fn log_holds(log: &std::path::Path, needle: &str) -> bool {
+    std::fs::read_to_string(log).is_ok_and(|t| t.contains(needle))
 }
 
 impl TestDomain {

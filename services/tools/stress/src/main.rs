@@ -12,7 +12,6 @@ mod copying;
 mod histograms;
 mod orchestrate;
 mod plan;
-mod procs;
 mod report;
 mod subscriber;
 
@@ -26,7 +25,7 @@ use serde_json::json;
 use shared::Domain;
 
 use crate::orchestrate::Setup;
-use crate::plan::{FrameSize, Mode, Point, Room, SubscriberKind};
+use crate::plan::{Mode, Point, Room, SubscriberKind};
 use crate::report::{PointResult, Sweep};
 
 /// Latency stress test of the blackboard with synthetic camera publishers.
@@ -123,7 +122,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) if e.downcast_ref::<procs::Interrupted>().is_some() => {
+        Err(e) if interrupted(&e) => {
             eprintln!(
                 "stress: interrupted; every process stopped and the domain's shared memory removed"
             );
@@ -134,6 +133,11 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Whether the run ended because it was asked to stop (Ctrl-C, SIGTERM).
+fn interrupted(e: &anyhow::Error) -> bool {
+    matches!(e.downcast_ref(), Some(harness::ChildError::Interrupted))
 }
 
 fn open(domain: Option<&str>) -> anyhow::Result<blackboard::Space> {
@@ -151,7 +155,7 @@ fn points(a: &RunArgs) -> anyhow::Result<Vec<(Sweep, Point)>> {
         publishers: a.publishers,
         subscribers: a.subscribers,
         fps: a.fps,
-        size: FrameSize::parse(&a.size)?,
+        size: plan::parse_size(&a.size)?,
         duration: a.duration,
         mode: a.mode,
         subscriber: a.subscriber,
@@ -172,7 +176,7 @@ fn points(a: &RunArgs) -> anyhow::Result<Vec<(Sweep, Point)>> {
         }
     }
     if let Some(list) = &a.sweep_sizes {
-        for size in plan::list(list, FrameSize::parse)? {
+        for size in plan::list(list, plan::parse_size)? {
             out.push((Sweep::Sizes, Point { size, ..base }));
         }
     }
@@ -196,7 +200,9 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
         .cpu_wake_latency_us
         .map(blackboard::cpu_latency::CpuLatencyRequest::hold)
         .transpose()?;
-    procs::install_interrupt_handler()?;
+    // Asked once, the blackboard's stop signal installs its SIGINT/SIGTERM handler: from here on Ctrl-C ends the
+    // wait in progress, and the run stops its children and cleans up instead of dying with them running.
+    blackboard::signals::termination_requested();
     remove_stale_domains();
     let domain = match &a.domain {
         Some(d) => Domain::new(d)?,
@@ -226,7 +232,7 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
             r
         }
         Err(e) => {
-            if e.downcast_ref::<procs::Interrupted>().is_some() {
+            if interrupted(&e) {
                 let _ = std::fs::remove_dir_all(&setup.work);
             }
             return Err(e);

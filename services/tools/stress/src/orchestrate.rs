@@ -12,7 +12,7 @@ use shared::{clock, Domain};
 
 use crate::histograms::{histogram, Report, Summary};
 use crate::plan::{Mode, Point, SubscriberKind};
-use crate::procs::{self, Children};
+use harness::children::{self, Children};
 
 /// Where the binaries are and where a run writes.
 pub struct Setup {
@@ -342,10 +342,10 @@ fn watch(kids: &mut Children, subs: &[usize], t0: u64, t1: u64) -> anyhow::Resul
     if clock::now_ns() > t0 {
         tracing::warn!("the subscribers became ready after the window opened; raise --warmup on a loaded machine");
     }
-    procs::sleep_until(instant_at(t0))?;
+    children::sleep_until(instant_at(t0))?;
     let start = Instant::now();
     let cpu0 = kids.cpu_seconds();
-    procs::sleep_until(instant_at(t1))?;
+    children::sleep_until(instant_at(t1))?;
     let cpu1 = kids.cpu_seconds();
     let window_s = start.elapsed().as_secs_f64();
     kids.check_alive()?;
@@ -406,7 +406,7 @@ fn phase(
         });
     }
     let cpu = kids
-        .kids()
+        .children()
         .iter()
         .zip(w.cpu.0.iter().zip(&w.cpu.1))
         .map(|(k, (a, b))| Cpu {

@@ -1,9 +1,8 @@
 //! What one stress run measures, parsed from the command line and checked against the limits of the machine and
 //! of the domain's iceoryx2 configuration before any process starts.
 
-use std::fmt;
-
 use anyhow::{bail, Context};
+use camera::FrameSize;
 
 /// Most publishers on one payload channel, as the domain configures it (`blackboard::ipc::config`:
 /// `max_publishers = 16`). In priorities mode all publishers share one channel, so this is a hard limit; in keys
@@ -25,69 +24,36 @@ pub fn samples_per_publisher(subscribers: usize) -> usize {
     subscribers * 8 + 4
 }
 
-/// A frame size: width × height RGB pixels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FrameSize {
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
+/// Parses a frame size: `WxH` (pixels, as the camera takes it) or a byte count `N`, `NK`, `NM` (KiB, MiB), which
+/// becomes the smallest 4:3-ish RGB frame holding at least that many bytes.
+pub fn parse_size(s: &str) -> anyhow::Result<FrameSize> {
+    let t = s.trim();
+    if t.contains(['x', 'X', '×']) {
+        return t.parse().map_err(anyhow::Error::msg);
+    }
+    let (num, mult) = match t.chars().last() {
+        Some('K' | 'k') => (&t[..t.len() - 1], 1024usize),
+        Some('M' | 'm') => (&t[..t.len() - 1], 1024 * 1024),
+        _ => (t, 1),
+    };
+    let n: usize = num.trim().parse().with_context(|| {
+        format!("frame size {s:?}: use WxH (e.g. 640x480) or bytes (e.g. 1K, 900K, 8M)")
+    })?;
+    let bytes = n.saturating_mul(mult);
+    if bytes == 0 {
+        bail!("frame size {s:?} is 0 bytes: a frame needs at least 1 byte");
+    }
+    Ok(size_for_bytes(bytes))
 }
 
-impl FrameSize {
-    /// Bytes of one frame's pixels.
-    pub fn bytes(&self) -> usize {
-        self.width as usize * self.height as usize * 3
-    }
-
-    /// Parses `WxH` (pixels) or a byte count `N`, `NK`, `NM` (KiB, MiB), which becomes the smallest 4:3-ish RGB
-    /// frame holding at least that many bytes.
-    pub fn parse(s: &str) -> anyhow::Result<Self> {
-        let t = s.trim();
-        if let Some((w, h)) = t.split_once(['x', 'X', '×']) {
-            let width: u32 = w
-                .trim()
-                .parse()
-                .with_context(|| format!("frame size {s:?}: width {w:?} is not a number"))?;
-            let height: u32 = h
-                .trim()
-                .parse()
-                .with_context(|| format!("frame size {s:?}: height {h:?} is not a number"))?;
-            if width == 0 || height == 0 {
-                bail!("frame size {s:?} is empty: width and height must be at least 1");
-            }
-            return Ok(Self { width, height });
-        }
-        let (num, mult) = match t.chars().last() {
-            Some('K' | 'k') => (&t[..t.len() - 1], 1024usize),
-            Some('M' | 'm') => (&t[..t.len() - 1], 1024 * 1024),
-            _ => (t, 1),
-        };
-        let n: usize = num.trim().parse().with_context(|| {
-            format!("frame size {s:?}: use WxH (e.g. 640x480) or bytes (e.g. 1K, 900K, 8M)")
-        })?;
-        let bytes = n.saturating_mul(mult);
-        if bytes == 0 {
-            bail!("frame size {s:?} is 0 bytes: a frame needs at least 1 byte");
-        }
-        Ok(Self::for_bytes(bytes))
-    }
-
-    /// The smallest frame of about 4:3 aspect holding at least `bytes` bytes of RGB.
-    pub fn for_bytes(bytes: usize) -> Self {
-        let pixels = bytes.div_ceil(3).max(1);
-        let height = ((pixels as f64 * 3.0 / 4.0).sqrt().floor() as usize).max(1);
-        let width = pixels.div_ceil(height);
-        Self {
-            width: width.min(u32::MAX as usize) as u32,
-            height: height.min(u32::MAX as usize) as u32,
-        }
-    }
-}
-
-impl fmt::Display for FrameSize {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}x{}", self.width, self.height)
+/// The smallest frame of about 4:3 aspect holding at least `bytes` bytes of RGB.
+pub fn size_for_bytes(bytes: usize) -> FrameSize {
+    let pixels = bytes.div_ceil(3).max(1);
+    let height = ((pixels as f64 * 3.0 / 4.0).sqrt().floor() as usize).max(1);
+    let width = pixels.div_ceil(height);
+    FrameSize {
+        width: width.min(u32::MAX as usize) as u32,
+        height: height.min(u32::MAX as usize) as u32,
     }
 }
 
@@ -292,8 +258,8 @@ mod tests {
 
     #[test]
     fn parses_sizes() {
-        assert_eq!(FrameSize::parse("640x480").unwrap().bytes(), 921_600);
-        assert_eq!(FrameSize::parse("900K").unwrap().bytes(), 921_600);
+        assert_eq!(parse_size("640x480").unwrap().bytes(), 921_600);
+        assert_eq!(parse_size("900K").unwrap().bytes(), 921_600);
         for (s, want) in [
             ("1K", 1024),
             ("64K", 64 << 10),
@@ -301,7 +267,7 @@ mod tests {
             ("1", 1),
             ("1000", 1000),
         ] {
-            let f = FrameSize::parse(s).unwrap();
+            let f = parse_size(s).unwrap();
             // At least the bytes asked for, and less than one row more.
             let slack = 3 * (f.height as usize + 1);
             assert!(
@@ -310,10 +276,10 @@ mod tests {
                 f.bytes()
             );
         }
-        let eight = FrameSize::parse("8M").unwrap().bytes();
+        let eight = parse_size("8M").unwrap().bytes();
         assert!((8 << 20..(8 << 20) + 8192).contains(&eight), "{eight}");
         for bad in ["0", "0x480", "640x0", "", "abc", "12Q"] {
-            assert!(FrameSize::parse(bad).is_err(), "{bad:?} should be refused");
+            assert!(parse_size(bad).is_err(), "{bad:?} should be refused");
         }
     }
 
@@ -338,11 +304,11 @@ mod tests {
                 ..point()
             },
             Point {
-                size: FrameSize::for_bytes(65 << 20),
+                size: size_for_bytes(65 << 20),
                 ..point()
             },
             Point {
-                size: FrameSize::for_bytes(32 << 20),
+                size: size_for_bytes(32 << 20),
                 publishers: 16,
                 ..point()
             },
