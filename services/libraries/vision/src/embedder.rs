@@ -614,14 +614,11 @@ mod tests {
             path: PathBuf::from("/nonexistent/whatisthis/model.onnx"),
             ..ModelSpec::dinov2_s14()
         };
-        let err = Embedder::load(spec, &EmbedderOptions::default())
-            .err()
-            .map(|e| e.to_string());
-        let err = err.unwrap_or_default();
-        assert!(
-            err.contains("scripts/fetch-models") && err.contains("/nonexistent"),
-            "{err}"
-        );
+        let err = Embedder::load(spec, &EmbedderOptions::default()).err();
+        let text = err.map(|e| e.to_string()).unwrap_or_default();
+        for needed in ["scripts/fetch-models", "/nonexistent"] {
+            assert!(text.contains(needed), "{needed} not in: {text}");
+        }
     }
 
     #[test]
