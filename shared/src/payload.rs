@@ -213,41 +213,26 @@ pub struct Features;
 /// Audio: i16 samples.
 pub struct Audio;
 
-impl PayloadType for Frame {
-    type Elem = u8;
-    type Header = FrameHeader;
-    const KIND: ValueKind = ValueKind::Frame;
-    fn tag(h: &FrameHeader) -> &PayloadTag {
-        &h.tag
-    }
-    fn tag_mut(h: &mut FrameHeader) -> &mut PayloadTag {
-        &mut h.tag
-    }
+/// The impl of [`PayloadType`] for a payload whose header keeps its tag in a field `tag`, as every header here does.
+macro_rules! payload_type {
+    ($payload:ident: $elem:ty, $header:ty, $kind:expr) => {
+        impl PayloadType for $payload {
+            type Elem = $elem;
+            type Header = $header;
+            const KIND: ValueKind = $kind;
+            fn tag(h: &$header) -> &PayloadTag {
+                &h.tag
+            }
+            fn tag_mut(h: &mut $header) -> &mut PayloadTag {
+                &mut h.tag
+            }
+        }
+    };
 }
 
-impl PayloadType for Features {
-    type Elem = f32;
-    type Header = FeatureHeader;
-    const KIND: ValueKind = ValueKind::Features;
-    fn tag(h: &FeatureHeader) -> &PayloadTag {
-        &h.tag
-    }
-    fn tag_mut(h: &mut FeatureHeader) -> &mut PayloadTag {
-        &mut h.tag
-    }
-}
-
-impl PayloadType for Audio {
-    type Elem = i16;
-    type Header = AudioHeader;
-    const KIND: ValueKind = ValueKind::Audio;
-    fn tag(h: &AudioHeader) -> &PayloadTag {
-        &h.tag
-    }
-    fn tag_mut(h: &mut AudioHeader) -> &mut PayloadTag {
-        &mut h.tag
-    }
-}
+payload_type!(Frame: u8, FrameHeader, ValueKind::Frame);
+payload_type!(Features: f32, FeatureHeader, ValueKind::Features);
+payload_type!(Audio: i16, AudioHeader, ValueKind::Audio);
 
 #[cfg(test)]
 mod tests {

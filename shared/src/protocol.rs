@@ -151,23 +151,26 @@ impl Refusal {
 }
 
 /// Outcome codes of a verdict.
+///
+/// Stored as bytes counting up from 0 in the order declared here (the wire format between the daemon and its
+/// clients): a new outcome goes at the end.
 #[repr(u8)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Outcome {
     /// Stored; triggers fired.
     Accepted = 0,
     /// Refused by the priority rule: a valid entry of higher priority is held.
-    Refused = 1,
+    Refused,
     /// The key holds another kind of value.
-    WrongType = 2,
+    WrongType,
     /// The value exceeds the key's maximum.
-    TooLarge = 3,
+    TooLarge,
     /// The table has no free slot for a new key.
-    TableFull = 4,
+    TableFull,
     /// The request was malformed (bad key bytes, unknown op or kind).
-    BadRequest = 5,
+    BadRequest,
     /// The priority is not a finite number.
-    BadPriority = 6,
+    BadPriority,
 }
 
 impl Outcome {
