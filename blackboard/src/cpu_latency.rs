@@ -91,18 +91,18 @@ mod tests {
 
     #[test]
     fn a_read_only_device_names_the_fix() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("device");
-        std::fs::write(&path, [0u8; 4]).unwrap();
-        let mut perms = std::fs::metadata(&path).unwrap().permissions();
+        let device = tempfile::NamedTempFile::new().unwrap();
+        let path = device.path();
+        std::fs::write(path, [0u8; 4]).unwrap();
+        let mut perms = device.as_file().metadata().unwrap().permissions();
         perms.set_readonly(true);
-        std::fs::set_permissions(&path, perms).unwrap();
-        match CpuLatencyRequest::hold_at(&path, 5) {
+        device.as_file().set_permissions(perms).unwrap();
+        match CpuLatencyRequest::hold_at(path, 5) {
             // root may write a read-only file; then the value must be what was asked.
             Ok(r) => {
                 assert_eq!(r.us(), 5);
                 drop(r);
-                assert_eq!(std::fs::read(&path).unwrap(), 5i32.to_ne_bytes());
+                assert_eq!(std::fs::read(path).unwrap(), 5i32.to_ne_bytes());
             }
             Err(e) => assert!(e.to_string().contains("udev rule"), "{e}"),
         }

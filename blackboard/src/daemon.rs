@@ -71,11 +71,7 @@ pub struct Daemon {
     report: StartReport,
     // Dropped last: ports above refer to these services.
     _table: iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
-    _services: (
-        services::RequestService,
-        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    ),
+    _exchange: services::Exchange,
     // Declared last: removes the domain's remaining files once every port above is gone.
     _leftovers: services::DomainLeftovers,
 }
@@ -94,30 +90,20 @@ impl Daemon {
                 pid,
             });
         }
-        let node_name = NodeName::new(DAEMON_NODE_NAME).map_err(ipc("name the daemon node"))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&cfg)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
-            .map_err(ipc("create the daemon node"))?;
+        let node = services::node(&cfg, DAEMON_NODE_NAME, "daemon")?;
 
         // Request side first, the table last: clients wait for the table, so once they see it everything they
         // need exists.
-        let requests = services::requests(&node)?;
-        let server = requests.server_builder().create().map_err(ipc(
+        let exchange = services::Exchange::open(&node)?;
+        let server = exchange.requests.server_builder().create().map_err(ipc(
             "create the request server (is another daemon starting?)",
         ))?;
-        let wake_service = services::daemon_wake(&node)?;
-        let wake = wake_service
-            .listener_builder()
-            .create()
-            .map_err(ipc("create the daemon's wake-up listener"))?;
-        let replies_service = services::replies(&node)?;
-        let replies = replies_service
-            .notifier_builder()
-            .create()
-            .map_err(ipc("create the reply notifier"))?;
+        let (wake, replies) = services::event_ports(
+            &exchange.wake,
+            "the daemon's wake-up listener",
+            &exchange.replies,
+            "the reply notifier",
+        )?;
 
         let snapshot = Snapshot::new(domain.root().join("table.snapshot"));
         let (table, slots, recovered_from_table, recovered_from_snapshot) =
@@ -188,7 +174,7 @@ impl Daemon {
             replies,
             report,
             _table: table,
-            _services: (requests, wake_service, replies_service),
+            _exchange: exchange,
             _leftovers: services::DomainLeftovers::new(domain),
         })
     }
@@ -576,18 +562,8 @@ fn housekeeping(cfg: &Config, snapshot: &Snapshot, pending: &SaveSlot) {
 fn read_table(
     table: &iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
 ) -> Result<Vec<EntrySlot>> {
-    let reader = table
-        .reader_builder()
-        .create()
-        .map_err(ipc("read the surviving table"))?;
-    let mut slots = Vec::with_capacity(MAX_ENTRIES);
-    for i in 0..MAX_ENTRIES {
-        let h = reader
-            .entry::<EntrySlot>(&(i as SlotIndex))
-            .map_err(ipc(format!("read table slot {i}")))?;
-        slots.push(*h.get());
-    }
-    Ok(slots)
+    let (_reader, handles) = services::slot_handles(table, "read the surviving table", "read")?;
+    Ok(handles.iter().map(|h| *h.get()).collect())
 }
 
 /// Process id of a live daemon of this domain, if one runs.

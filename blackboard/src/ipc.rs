@@ -3,6 +3,9 @@
 
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeCleanupFailure;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{blackboard, event, publish_subscribe, request_response};
 use shared::payload::PayloadType;
@@ -19,6 +22,9 @@ const MAX_NODES: usize = 128;
 
 /// Key type of the daemon's table: the slot index.
 pub(crate) type SlotIndex = u32;
+
+/// A reader's handle on one slot of the daemon's table.
+pub(crate) type SlotHandle = EntryHandle<ipc::Service, SlotIndex, EntrySlot>;
 
 /// The request–response service between clients and the daemon.
 pub(crate) type RequestService =
@@ -55,6 +61,18 @@ pub fn config(domain: &Domain) -> Result<Config> {
     Ok(cfg)
 }
 
+/// A node of the domain configured by `cfg`, named `name`, that ends its waits on a termination request;
+/// `role` ("daemon", "client") names it in errors.
+pub(crate) fn node(cfg: &Config, name: &str, role: &str) -> Result<Node<ipc::Service>> {
+    let node_name = NodeName::new(name).map_err(ipc(format!("name the {role} node")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(cfg)
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(ipc(format!("create the {role} node")))
+}
+
 fn name(s: &str) -> Result<ServiceName> {
     ServiceName::new(s).map_err(ipc(format!("make a service name of {s:?}")))
 }
@@ -87,8 +105,29 @@ pub(crate) fn create_table(
     builder.create().map_err(ipc("create the blackboard table"))
 }
 
+/// A reader of the daemon's `table` and a handle on each of its slots, in slot order. The errors say what for:
+/// `reader_context` when the reader cannot be made, "`slot_verb` table slot i" when a slot cannot be opened.
+pub(crate) fn slot_handles(
+    table: &blackboard::PortFactory<ipc::Service, SlotIndex>,
+    reader_context: &str,
+    slot_verb: &str,
+) -> Result<(Reader<ipc::Service, SlotIndex>, Vec<SlotHandle>)> {
+    let reader = table
+        .reader_builder()
+        .create()
+        .map_err(ipc(reader_context))?;
+    let handles = (0..shared::MAX_ENTRIES)
+        .map(|i| {
+            reader
+                .entry::<EntrySlot>(&(i as SlotIndex))
+                .map_err(ipc(format!("{slot_verb} table slot {i}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok((reader, handles))
+}
+
 /// The request–response service.
-pub(crate) fn requests(node: &Node<ipc::Service>) -> Result<RequestService> {
+fn requests(node: &Node<ipc::Service>) -> Result<RequestService> {
     node.service_builder(&name("whatisthis/requests")?)
         .request_response::<Request, Verdict>()
         .max_active_requests_per_client(4)
@@ -98,13 +137,52 @@ pub(crate) fn requests(node: &Node<ipc::Service>) -> Result<RequestService> {
 }
 
 /// Event service clients notify to wake the daemon.
-pub(crate) fn daemon_wake(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
+fn daemon_wake(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
     event_service(node, "whatisthis/daemon")
 }
 
 /// Event service the daemon notifies, per listener, when a verdict is ready.
-pub(crate) fn replies(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
+fn replies(node: &Node<ipc::Service>) -> Result<event::PortFactory<ipc::Service>> {
     event_service(node, "whatisthis/replies")
+}
+
+/// The services between the clients and the daemon, opened together and held as long as any port made from
+/// them: the requests, the event that wakes the daemon, the event that tells a client its verdict is ready.
+pub(crate) struct Exchange {
+    pub(crate) requests: RequestService,
+    pub(crate) wake: event::PortFactory<ipc::Service>,
+    pub(crate) replies: event::PortFactory<ipc::Service>,
+}
+
+impl Exchange {
+    /// Opens the three services, creating those that do not exist yet.
+    pub(crate) fn open(node: &Node<ipc::Service>) -> Result<Self> {
+        Ok(Self {
+            requests: requests(node)?,
+            wake: daemon_wake(node)?,
+            replies: replies(node)?,
+        })
+    }
+}
+
+/// A listener of `listen_to` and a notifier of `notify`, each side's pair of event ports: the daemon listens
+/// for wake-ups and notifies replies, a client the other way round. `listener` and `notifier` name them in
+/// errors ("create the reply listener").
+pub(crate) fn event_ports(
+    listen_to: &event::PortFactory<ipc::Service>,
+    listener: &str,
+    notify: &event::PortFactory<ipc::Service>,
+    notifier: &str,
+) -> Result<(Listener<ipc::Service>, Notifier<ipc::Service>)> {
+    let listening = listen_to
+        .listener_builder()
+        .create()
+        .map_err(ipc(format!("create {listener}")))?;
+    let notifying = notify
+        .notifier_builder()
+        .create()
+        .map_err(ipc(format!("create {notifier}")))?;
+    Ok((listening, notifying))
 }
 
 /// A key's trigger: notified once per accepted write.

@@ -24,32 +24,56 @@ use crate::trigger::Trigger;
 /// within the channel's 4 borrowed samples.
 const KEEP_NEWER: usize = 3;
 
-/// Writes payloads of kind `P` to one key.
-pub struct PayloadWriter<'s, P: PayloadType> {
+/// One key's payload channel, as a writer or a reader on a space holds it.
+struct Channel<'s, P: PayloadType> {
     space: &'s Space,
     key: String,
+    // Held, never read: the ports made on it need the service alive.
+    _service: services::PayloadService<P>,
+}
+
+impl<'s, P: PayloadType> Channel<'s, P> {
+    /// Opens the channel of `key` and makes one port on it with `make`; `port` ("publisher") names it in errors.
+    fn open<Port, E: std::fmt::Debug>(
+        space: &'s Space,
+        key: &str,
+        port: &str,
+        make: impl FnOnce(&services::PayloadService<P>) -> std::result::Result<Port, E>,
+    ) -> Result<(Self, Port)> {
+        let service = services::payload::<P>(space.node(), key)?;
+        let made = make(&service).map_err(ipc(format!("create the payload {port} of {key}")))?;
+        let channel = Self {
+            space,
+            key: key.to_owned(),
+            _service: service,
+        };
+        Ok((channel, made))
+    }
+}
+
+/// Writes payloads of kind `P` to one key.
+pub struct PayloadWriter<'s, P: PayloadType> {
     key_name: KeyName,
     publisher: Publisher<ipc::Service, [P::Elem], P::Header>,
     seq: u64,
-    _service: services::PayloadService<P>,
+    // Declared last: the publisher refers to the channel's service.
+    channel: Channel<'s, P>,
 }
 
 impl<'s, P: PayloadType> PayloadWriter<'s, P> {
     pub(crate) fn new(space: &'s Space, key: &str) -> Result<Self> {
-        let service = services::payload::<P>(space.node(), key)?;
-        let publisher = service
-            .publisher_builder()
-            .initial_max_slice_len(1)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .map_err(ipc(format!("create the payload publisher of {key}")))?;
+        let (channel, publisher) = Channel::open(space, key, "publisher", |service| {
+            service
+                .publisher_builder()
+                .initial_max_slice_len(1)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+        })?;
         Ok(Self {
-            space,
-            key: key.to_owned(),
             key_name: KeyName::new(key)?,
             publisher,
             seq: 0,
-            _service: service,
+            channel,
         })
     }
 
@@ -66,22 +90,22 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
         let elem_bytes = std::mem::size_of::<P::Elem>();
         if len == 0 {
             return Err(Error::PayloadSize {
-                key: self.key.clone(),
+                key: self.channel.key.clone(),
                 len,
                 why: "empty payloads are not sent; invalidate the entry instead",
             });
         }
-        keys::check(&self.key, P::KIND, len, elem_bytes)?;
+        keys::check(&self.channel.key, P::KIND, len, elem_bytes)?;
         // Checked before publishing, so a refused write leaves no sample behind.
         shared::entry::check_priority(options.priority)?;
         shared::entry::validity_ns(options.validity)?;
         let mut sample = self
             .publisher
             .loan_slice_uninit(len)
-            .map_err(ipc(format!("loan {len} elements for {}", self.key)))?;
+            .map_err(ipc(format!("loan {len} elements for {}", self.channel.key)))?;
         self.seq += 1;
         let tag = PayloadTag {
-            origin: self.space.client_id(),
+            origin: self.channel.space.client_id(),
             seq: self.seq,
             written_ns: clock::now_ns(),
         };
@@ -107,14 +131,15 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
         *sample.user_header_mut() = header;
         sample
             .send()
-            .map_err(ipc(format!("publish a sample of {}", self.key)))?;
-        let mut req = self
-            .space
-            .request(Op::Write, P::KIND as u8, self.key_name, options)?;
+            .map_err(ipc(format!("publish a sample of {}", self.channel.key)))?;
+        let mut req =
+            self.channel
+                .space
+                .request(Op::Write, P::KIND as u8, self.key_name, options)?;
         req.payload_seq = tag.seq;
         req.len = len as u64;
         req.elem_bytes = elem_bytes as u32;
-        self.space.submit(&self.key, P::KIND, &req)
+        self.channel.space.submit(&self.channel.key, P::KIND, &req)
     }
 
     /// Publishes a copy of `data` (for sources that already hold the values elsewhere).
@@ -132,7 +157,7 @@ impl<'s, P: PayloadType> PayloadWriter<'s, P> {
 
     /// The key written.
     pub fn key(&self) -> &str {
-        &self.key
+        &self.channel.key
     }
 }
 
@@ -161,44 +186,39 @@ impl<P: PayloadType> PayloadView<'_, P> {
 
 /// Reads the current payload of one key.
 pub struct PayloadReader<'s, P: PayloadType> {
-    space: &'s Space,
-    key: String,
     subscriber: Subscriber<ipc::Service, [P::Elem], P::Header>,
     current: Option<Sample<ipc::Service, [P::Elem], P::Header>>,
     newer: VecDeque<Sample<ipc::Service, [P::Elem], P::Header>>,
-    _service: services::PayloadService<P>,
+    // Declared last: the subscriber and its samples refer to the channel's service.
+    channel: Channel<'s, P>,
 }
 
 impl<'s, P: PayloadType> PayloadReader<'s, P> {
     pub(crate) fn new(space: &'s Space, key: &str) -> Result<Self> {
-        let service = services::payload::<P>(space.node(), key)?;
-        let subscriber = service
-            .subscriber_builder()
-            .create()
-            .map_err(ipc(format!("create the payload subscriber of {key}")))?;
+        let (channel, subscriber) = Channel::open(space, key, "subscriber", |service| {
+            service.subscriber_builder().create()
+        })?;
         Ok(Self {
-            space,
-            key: key.to_owned(),
             subscriber,
             current: None,
             newer: VecDeque::new(),
-            _service: service,
+            channel,
         })
     }
 
     /// A trigger on this key's accepted writes.
     pub fn trigger(&self) -> Result<Trigger> {
-        self.space.trigger(&self.key)
+        self.channel.space.trigger(&self.channel.key)
     }
 
     /// The key read.
     pub fn key(&self) -> &str {
-        &self.key
+        &self.channel.key
     }
 
     /// The current payload if the entry is valid — the newest accepted sample, older ones dropped.
     pub fn latest(&mut self) -> Result<Option<PayloadView<'_, P>>> {
-        let Some(slot) = self.space.entry(&self.key) else {
+        let Some(slot) = self.channel.space.entry(&self.channel.key) else {
             return Ok(None);
         };
         let entry = slot.header;
@@ -236,7 +256,7 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
             match self
                 .subscriber
                 .receive()
-                .map_err(ipc(format!("receive a sample of {}", self.key)))?
+                .map_err(ipc(format!("receive a sample of {}", self.channel.key)))?
             {
                 Some(sample) => {
                     let t = P::tag(sample.user_header());

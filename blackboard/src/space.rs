@@ -11,12 +11,12 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::reader::Reader;
 use iceoryx2::prelude::*;
 use shared::payload::PayloadType;
 use shared::protocol::{Op, Outcome, Request, Verdict};
 use shared::value::{Value, ValueKind};
-use shared::{clock, keys, Domain, EntrySlot, KeyName, Label, MAX_ENTRIES};
+use shared::{clock, keys, Domain, EntrySlot, KeyName, Label};
 
 use crate::error::{ipc, Error, Result};
 use crate::ipc::{self as services, SlotIndex};
@@ -120,14 +120,7 @@ impl SpaceBuilder {
         let cfg = services::config(&domain)?;
         // Before any iceoryx2 call: a file another user planted under our names is refused here, never opened.
         crate::files::prepare_client(&domain)?;
-        let node_name =
-            NodeName::new(&sanitize(&self.name)).map_err(ipc("name the client node"))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&cfg)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
-            .map_err(ipc("create the client node"))?;
+        let node = services::node(&cfg, &sanitize(&self.name), "client")?;
         // A client may be the domain's first process: what its node made, some of it writable by every user,
         // becomes owner-only now.
         if let Err(e) = crate::files::restrict_shm(&domain) {
@@ -135,33 +128,19 @@ impl SpaceBuilder {
         }
         let domain_copy = domain.clone();
         let table = wait_for_table(&node, &domain, self.wait_for_daemon)?;
-        let reader = table
-            .reader_builder()
-            .create()
-            .map_err(ipc("create the table reader"))?;
-        let mut handles = Vec::with_capacity(MAX_ENTRIES);
-        for i in 0..MAX_ENTRIES {
-            handles.push(
-                reader
-                    .entry::<EntrySlot>(&(i as SlotIndex))
-                    .map_err(ipc(format!("open table slot {i}")))?,
-            );
-        }
-        let requests = services::requests(&node)?;
-        let client = requests
+        let (reader, handles) = services::slot_handles(&table, "create the table reader", "open")?;
+        let exchange = services::Exchange::open(&node)?;
+        let client = exchange
+            .requests
             .client_builder()
             .create()
             .map_err(ipc("create the request client"))?;
-        let wake_service = services::daemon_wake(&node)?;
-        let wake = wake_service
-            .notifier_builder()
-            .create()
-            .map_err(ipc("create the daemon notifier"))?;
-        let replies_service = services::replies(&node)?;
-        let replies = replies_service
-            .listener_builder()
-            .create()
-            .map_err(ipc("create the reply listener"))?;
+        let (replies, wake) = services::event_ports(
+            &exchange.replies,
+            "the reply listener",
+            &exchange.wake,
+            "the daemon notifier",
+        )?;
         Ok(Space {
             domain,
             label: Label::new(&self.name),
@@ -174,7 +153,7 @@ impl SpaceBuilder {
             client,
             wake,
             replies,
-            _ports: (reader, table, requests, wake_service, replies_service),
+            _ports: (reader, table, exchange),
             node,
             _leftovers: services::DomainLeftovers::new(&domain_copy),
         })
@@ -230,9 +209,7 @@ fn wait_for_table(
 type TablePorts = (
     Reader<ipc::Service, SlotIndex>,
     iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>,
-    services::RequestService,
-    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    services::Exchange,
 );
 
 /// One process's connection to a domain's blackboard.
@@ -244,7 +221,7 @@ pub struct Space {
     request_timeout: Duration,
     options: WriteOptions,
     slots: RefCell<HashMap<String, usize>>,
-    handles: Vec<EntryHandle<ipc::Service, SlotIndex, EntrySlot>>,
+    handles: Vec<services::SlotHandle>,
     client: Client<ipc::Service, Request, (), Verdict, ()>,
     wake: Notifier<ipc::Service>,
     replies: Listener<ipc::Service>,
