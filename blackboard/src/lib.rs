@@ -9,6 +9,7 @@
 //! This crate must never copy a payload on the way from writer to reader, spin while waiting, or let a client
 //! decide a write by itself: the daemon is the only authority.
 
+pub mod agent;
 pub mod cpu_latency;
 pub mod daemon;
 pub mod error;
@@ -21,6 +22,7 @@ mod snapshot;
 pub mod space;
 pub mod trigger;
 
+pub use agent::{Agent, AgentArgs, StartError};
 pub use daemon::Daemon;
 pub use error::{Error, Result};
 pub use payload::{PayloadReader, PayloadView, PayloadWriter};

@@ -31,6 +31,23 @@ pub fn termination_requested() -> bool {
     false
 }
 
+/// Takes SIGINT and SIGTERM as requests to stop from now on, for a process that asks [`termination_requested`]
+/// in a loop of its own (the supervisor). Otherwise they are taken so from the first wait of this crate, and end
+/// the process at once before it: an agent loading its model is not kept from stopping.
+pub fn handle_termination() {
+    // iceoryx2 installs its handlers the first time it is asked; what it would answer now is kept.
+    termination_requested();
+}
+
+/// Ignores SIGHUP from now on, for a process that must outlive the terminal it was started from (the
+/// supervisor); the programs it starts inherit that.
+pub fn ignore_hangup() {
+    // SAFETY: setting a signal's disposition to "ignore" runs no code of ours in a signal handler.
+    unsafe {
+        libc::signal(libc::SIGHUP, libc::SIG_IGN);
+    }
+}
+
 /// Records a termination request that iceoryx2 reported itself (its wait set consumes the signal it saw).
 pub(crate) fn note_termination() {
     TERMINATING.store(true, Ordering::Relaxed);

@@ -100,8 +100,70 @@ pub const SYSTEM_KEYS: &[KeySpec] = &[
 ];
 
 /// The declaration of `name`, if it is a system key.
-pub fn spec(name: &str) -> Option<&'static KeySpec> {
-    SYSTEM_KEYS.iter().find(|s| s.name == name)
+pub const fn spec(name: &str) -> Option<&'static KeySpec> {
+    let mut i = 0;
+    while i < SYSTEM_KEYS.len() {
+        if same_bytes(SYSTEM_KEYS[i].name.as_bytes(), name.as_bytes()) {
+            return Some(&SYSTEM_KEYS[i]);
+        }
+        i += 1;
+    }
+    None
+}
+
+/// `==` on byte strings, which a `const fn` cannot call yet.
+const fn same_bytes(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+/// The validity `name`'s writer uses, seconds: `None` for a key declared without expiry, or not declared.
+pub const fn validity(name: &str) -> Option<f64> {
+    match spec(name) {
+        Some(s) => s.validity,
+        None => None,
+    }
+}
+
+/// The largest value `name` takes (bytes of text, elements of a payload), if it is a system key.
+pub const fn max_len(name: &str) -> Option<usize> {
+    match spec(name) {
+        Some(s) => Some(s.max_len),
+        None => None,
+    }
+}
+
+/// [`validity`] for a key declared with one, for the constants and `--validity` defaults of its writers:
+/// evaluated in a constant (`const { declared_validity(CAMERA) }`), a key without one fails the build.
+///
+/// # Panics
+/// When `name` is not declared with a validity.
+pub const fn declared_validity(name: &str) -> f64 {
+    match validity(name) {
+        Some(v) => v,
+        None => panic!("the key is not declared with a validity"),
+    }
+}
+
+/// [`max_len`] of a system key, for constants (`const { declared_max_len(TEXT) }`): evaluated in a constant,
+/// an undeclared key fails the build.
+///
+/// # Panics
+/// When `name` is not a system key.
+pub const fn declared_max_len(name: &str) -> usize {
+    match max_len(name) {
+        Some(n) => n,
+        None => panic!("the key is not a system key"),
+    }
 }
 
 /// Why a write does not fit its key.
@@ -200,6 +262,29 @@ mod tests {
         assert!(check(CAMERA, ValueKind::Nothing, 0, 1).is_ok());
         assert!(check("anything", ValueKind::Float, 8, 1).is_ok());
         assert!(check("stress/0", ValueKind::Frame, MAX_PAYLOAD_BYTES + 1, 1).is_err());
+    }
+
+    #[test]
+    fn validities_and_sizes_come_from_the_declarations() {
+        assert_eq!(validity(CAMERA), Some(0.1));
+        assert_eq!(validity(SPEAKING), None);
+        assert_eq!(validity("anything"), None);
+        assert_eq!(max_len(TEXT), Some(1000));
+        assert_eq!(max_len("anything"), None);
+        const FACE_VALIDITY: f64 = declared_validity(FACE);
+        assert_eq!(FACE_VALIDITY, 1.0);
+        assert_eq!(declared_max_len(DIALOGUE), 1000);
+        for s in SYSTEM_KEYS {
+            assert_eq!(spec(s.name), Some(s));
+        }
+        assert_eq!(spec("camer"), None);
+        assert_eq!(spec("cameras"), None);
+    }
+
+    #[test]
+    #[should_panic(expected = "not declared with a validity")]
+    fn a_key_without_expiry_has_no_declared_validity() {
+        declared_validity(std::hint::black_box(DIALOGUE));
     }
 
     #[test]

@@ -1,17 +1,18 @@
 //! `blackboardd`: the blackboard daemon of one domain. Start it before (or after) the agents; stop it with
 //! Ctrl-C or SIGTERM.
 
+use std::process::ExitCode;
+
 use anyhow::Context;
+use blackboard::{agent, AgentArgs};
 use clap::Parser;
-use shared::Domain;
 
 /// The whatisthis blackboard daemon: the single authority over every entry of a domain.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain (iceoryx2 prefix and root); default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Hold a CPU wake-up latency request of this many µs while serving (Linux PM QoS, /dev/cpu_dma_latency; needs
     /// write access to it). Idle CPUs then poll instead of halting: write→trigger latency drops several-fold on a
     /// VM, at the cost of idle CPUs staying busy. 0 asks for the fastest wake-up. Off by default.
@@ -19,10 +20,13 @@ struct Args {
     cpu_wake_latency_us: Option<u32>,
 }
 
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
-    blackboard::logging::init("blackboardd");
-    let domain = Domain::resolve(args.domain.as_deref())?;
+fn main() -> ExitCode {
+    agent::exit("blackboardd", run(&Args::parse()))
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let program = agent::start("blackboardd", &args.common)?;
+    let domain = program.domain();
     // Made before serving and kept to the end: the kernel withdraws it when this process ends, however it ends.
     let _wake_latency = args
         .cpu_wake_latency_us
@@ -32,9 +36,8 @@ fn main() -> anyhow::Result<()> {
             anyhow::Ok(held)
         })
         .transpose()
-        .context("blackboardd: --cpu-wake-latency-us")?;
-    let daemon = blackboard::Daemon::start(&domain)
-        .with_context(|| format!("blackboardd: domain {domain}"))?;
+        .context("--cpu-wake-latency-us")?;
+    let daemon = blackboard::Daemon::start(domain).with_context(|| format!("domain {domain}"))?;
     let r = daemon.report();
     tracing::info!(
         "blackboardd serving domain {domain} (pid {}; cleaned {} dead process(es); recovered {} entries from the \
@@ -44,7 +47,7 @@ fn main() -> anyhow::Result<()> {
         r.recovered_from_table,
         r.recovered_from_snapshot
     );
-    daemon.run().context("blackboardd stopped on an error")?;
+    daemon.run().context("stopped on an error")?;
     tracing::info!("blackboardd of domain {domain} stopped");
     Ok(())
 }

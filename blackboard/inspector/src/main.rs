@@ -3,13 +3,14 @@
 
 mod show;
 
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use blackboard::{Space, WriteOptions, WriteOutcome};
+use blackboard::{agent, AgentArgs, Space, WriteOptions, WriteOutcome};
 use clap::{Parser, Subcommand};
 use shared::value::{Value, ValueKind};
-use shared::{clock, keys, Domain};
+use shared::{clock, keys};
 
 /// Inspect and write the whatisthis blackboard.
 #[derive(Parser, Debug)]
@@ -19,9 +20,8 @@ use shared::{clock, keys, Domain};
     after_help = "Exit status: 0 ok, 1 error, 3 write refused by the priority rule."
 )]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long, global = true)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Seconds to wait for the daemon before giving up.
     #[arg(long, global = true, default_value_t = 2.0, value_parser = positive_secs)]
     wait: f64,
@@ -110,25 +110,19 @@ fn small_kind(s: &str) -> Result<ValueKind, String> {
         .ok_or_else(|| format!("{s:?} is not one of bool, int, float, text, face"))
 }
 
-fn main() {
-    let args = Args::parse();
-    blackboard::logging::init("bb");
-    match run(args) {
-        Ok(code) => std::process::exit(code),
-        Err(e) => {
-            eprintln!("bb: {e:#}");
-            std::process::exit(1);
-        }
-    }
+fn main() -> ExitCode {
+    agent::exit("bb", run(Args::parse()))
 }
 
-fn run(args: Args) -> anyhow::Result<i32> {
-    let domain = Domain::resolve(args.domain.as_deref())?;
-    let space = Space::builder("bb")
-        .domain(domain)
-        .wait_for_daemon(Some(Duration::from_secs_f64(args.wait)))
-        .request_timeout(Duration::from_secs_f64(args.wait.max(0.5)))
-        .open()?;
+fn run(args: Args) -> anyhow::Result<u8> {
+    let wait = Duration::from_secs_f64(args.wait);
+    let space = agent::start("bb", &args.common)?
+        .connect_with(|b| {
+            b.wait_for_daemon(Some(wait))
+                .request_timeout(wait.max(Duration::from_millis(500)))
+        })?
+        // A command asked to stop has not done what it was asked: that is not success.
+        .ok_or(blackboard::Error::Interrupted)?;
     match args.command {
         Command::List { json } => {
             let entries = space.list();
@@ -170,7 +164,7 @@ fn declared_small_kind(key: &str) -> Option<ValueKind> {
     keys::spec(key).map(|s| s.kind).filter(|k| !k.is_payload())
 }
 
-fn report(outcome: &WriteOutcome) -> i32 {
+fn report(outcome: &WriteOutcome) -> u8 {
     match outcome {
         WriteOutcome::Accepted { seq, .. } => {
             println!("accepted (seq {seq})");
@@ -183,7 +177,7 @@ fn report(outcome: &WriteOutcome) -> i32 {
     }
 }
 
-fn get(space: &Space, key: &str, default: Option<String>) -> anyhow::Result<i32> {
+fn get(space: &Space, key: &str, default: Option<String>) -> anyhow::Result<u8> {
     shared::KeyName::new(key)?;
     let now = clock::now_ns();
     let slot = space.entry(key);
@@ -223,7 +217,7 @@ fn watch(
     key: &str,
     count: Option<u64>,
     duration: Option<f64>,
-) -> anyhow::Result<i32> {
+) -> anyhow::Result<u8> {
     let trigger = space.trigger(key)?;
     let until = duration.map(|d| Instant::now() + Duration::from_secs_f64(d));
     let mut seen = space.entry(key).map_or(0, |s| s.header.seq);
@@ -248,7 +242,7 @@ fn watch(
     }
 }
 
-fn hz(space: &Space, key: &str, duration: Option<f64>) -> anyhow::Result<i32> {
+fn hz(space: &Space, key: &str, duration: Option<f64>) -> anyhow::Result<u8> {
     let trigger = space.trigger(key)?;
     let start = Instant::now();
     let mut window_start = Instant::now();

@@ -6,10 +6,11 @@
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use blackboard::{agent, AgentArgs};
 use clap::{Args, Parser, Subcommand};
 use shared::Domain;
 use supervisor::control::{self, ClientError, Request, Response, Status};
@@ -24,9 +25,8 @@ use supervisor::{command_line, paths, Supervisor};
                   Files: /tmp/whatisthis-<uid>/<domain>/supervisor/{control.sock,state.json,supervisor.log,logs/}"
 )]
 struct Cli {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long, global = true)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -103,34 +103,27 @@ enum Cmd {
     },
 }
 
-fn main() {
-    let cli = Cli::parse();
-    blackboard::logging::init("supervisor");
-    match run(cli) {
-        Ok(code) => std::process::exit(code),
-        Err(e) => {
-            eprintln!("supervisor: {e:#}");
-            std::process::exit(1);
-        }
-    }
+fn main() -> ExitCode {
+    agent::exit("supervisor", run(Cli::parse()))
 }
 
-fn run(cli: Cli) -> anyhow::Result<i32> {
-    let domain = Domain::resolve(cli.domain.as_deref())?;
+fn run(cli: Cli) -> anyhow::Result<u8> {
+    let program = agent::start("supervisor", &cli.common)?;
+    let domain = program.domain();
     // `${WHATISTHIS_DOMAIN}` in the process-set file is the domain being run (e.g. a replay's own memory file
     // under /tmp/whatisthis-<uid>/<domain>/), also when it was given with --domain. Set before any thread exists.
     std::env::set_var(shared::domain::DOMAIN_ENV, domain.name());
     match cli.command {
-        Cmd::Up { set, foreground } => up(&domain, &set, foreground),
-        Cmd::Down => down(&domain),
-        Cmd::Status { json } => status(&domain, json),
-        Cmd::Restart { name } => command(&domain, Request::Restart { name }),
-        Cmd::Swap { name, with } => command(&domain, Request::Swap { name, spec: with }),
+        Cmd::Up { set, foreground } => up(domain, &set, foreground),
+        Cmd::Down => down(domain),
+        Cmd::Status { json } => status(domain, json),
+        Cmd::Restart { name } => command(domain, Request::Restart { name }),
+        Cmd::Swap { name, with } => command(domain, Request::Swap { name, spec: with }),
         Cmd::Logs {
             name,
             follow,
             lines,
-        } => logs(&domain, &name, follow, lines),
+        } => logs(domain, &name, follow, lines),
         Cmd::Check { set } => check(&set),
     }
 }
@@ -184,7 +177,7 @@ fn warn_missing(set: &supervisor::ProcessSet) -> usize {
     n
 }
 
-fn check(args: &SetArgs) -> anyhow::Result<i32> {
+fn check(args: &SetArgs) -> anyhow::Result<u8> {
     let set = load(args)?;
     let dirs = supervisor::supervisor::bin_dirs(&set);
     println!(
@@ -219,7 +212,7 @@ fn check(args: &SetArgs) -> anyhow::Result<i32> {
     Ok(if missing == 0 { 0 } else { 1 })
 }
 
-fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<i32> {
+fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<u8> {
     let set = load(args)?;
     if let Some(s) = control::is_up(domain) {
         eprintln!(
@@ -295,7 +288,7 @@ fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<i32> 
     }
 }
 
-fn down(domain: &Domain) -> anyhow::Result<i32> {
+fn down(domain: &Domain) -> anyhow::Result<u8> {
     match control::send(domain, &Request::Down, Duration::from_secs(120)) {
         Ok(r) => {
             // It answers just before it exits: once `down` returns, nothing of the domain runs.
@@ -336,7 +329,7 @@ fn wait_gone(pid: u32, timeout: Duration) {
     }
 }
 
-fn status(domain: &Domain, json: bool) -> anyhow::Result<i32> {
+fn status(domain: &Domain, json: bool) -> anyhow::Result<u8> {
     match control::send(domain, &Request::Status, Duration::from_secs(5)) {
         Ok(Response {
             status: Some(s), ..
@@ -402,7 +395,7 @@ fn print_status(s: &Status) {
     }
 }
 
-fn command(domain: &Domain, request: Request) -> anyhow::Result<i32> {
+fn command(domain: &Domain, request: Request) -> anyhow::Result<u8> {
     let r = control::send(domain, &request, Duration::from_secs(60))?;
     if r.ok {
         println!("{}", r.message);
@@ -442,7 +435,7 @@ fn log_path(domain: &Domain, name: &str) -> anyhow::Result<PathBuf> {
     }
 }
 
-fn logs(domain: &Domain, name: &str, follow: bool, lines: Option<usize>) -> anyhow::Result<i32> {
+fn logs(domain: &Domain, name: &str, follow: bool, lines: Option<usize>) -> anyhow::Result<u8> {
     if command_line::split_words(name)
         .map(|w| w.len())
         .unwrap_or(0)

@@ -11,9 +11,9 @@ use std::os::fd::AsRawFd;
 use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use blackboard::signals;
 use shared::Domain;
 
 use crate::command_line::CommandSpec;
@@ -65,21 +65,6 @@ pub enum SupervisorError {
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SupervisorError {
     let what = what.into();
     move |source| SupervisorError::Io { what, source }
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGHUP, libc::SIG_IGN);
-    }
 }
 
 /// A control connection whose request line has not fully arrived. It is read a piece at a time from the loop,
@@ -234,9 +219,11 @@ impl Supervisor {
 
     /// Runs until `down` or SIGTERM/SIGINT, then stops everything.
     pub fn run(mut self) -> Result<(), SupervisorError> {
-        install_signal_handlers();
+        // SIGTERM and SIGINT stop everything, as `down` does; a closed terminal does not.
+        signals::handle_termination();
+        signals::ignore_hangup();
         self.start_all();
-        while !STOP.load(Ordering::SeqCst) && self.down_requests.is_empty() {
+        while !signals::termination_requested() && self.down_requests.is_empty() {
             let now = Instant::now();
             for a in &mut self.agents {
                 self.dirty |= a.reap(&self.launch, now);
@@ -535,7 +522,7 @@ impl Supervisor {
     pub fn status(&self) -> Status {
         let now = Instant::now();
         let connected = connection::connected_pids(&self.domain);
-        let phase = if STOP.load(Ordering::SeqCst) || !self.down_requests.is_empty() {
+        let phase = if signals::termination_requested() || !self.down_requests.is_empty() {
             "stopping"
         } else if self.waiting_since.is_some() {
             "starting"

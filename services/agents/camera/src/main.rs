@@ -4,9 +4,10 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use anyhow::Context;
+use blackboard::{agent, AgentArgs};
 use camera::{FrameSize, RunOptions, SourceSpec};
 use clap::Parser;
+use shared::keys;
 
 /// The camera agent: frames in real time to the blackboard's `camera` key.
 #[derive(Parser, Debug)]
@@ -24,13 +25,13 @@ struct Args {
     #[arg(long, default_value = "640x480")]
     size: FrameSize,
     /// Key written.
-    #[arg(long, default_value = shared::keys::CAMERA)]
+    #[arg(long, default_value = keys::CAMERA)]
     key: String,
     /// Write priority.
     #[arg(long, default_value_t = 1.0)]
     priority: f64,
     /// Seconds each frame stays valid.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = const { keys::declared_validity(keys::CAMERA) })]
     validity: f64,
     /// Start again after the last image of a folder or the end of a video (the default).
     #[arg(long = "loop", conflicts_with = "once")]
@@ -48,9 +49,8 @@ struct Args {
     /// Seconds between frame-rate log lines.
     #[arg(long, default_value_t = 5.0)]
     report_every: f64,
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
 }
 
 fn parse_hold(s: &str) -> Result<f64, String> {
@@ -63,19 +63,11 @@ fn parse_hold(s: &str) -> Result<f64, String> {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    blackboard::logging::init("camera");
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("camera: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    agent::exit("camera", run(&Args::parse()))
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
-    let domain = shared::Domain::resolve(args.domain.as_deref())?;
+    let program = agent::start("camera", &args.common)?;
     // The source first: a missing device or an empty folder is reported without waiting for the daemon.
     let hold = args.hold.map(Duration::from_secs_f64);
     let mut source = camera::open(&args.source, args.size, args.fps, args.once, hold)?;
@@ -83,10 +75,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
         (SourceSpec::Folder(_) | SourceSpec::Video(_), _) | (_, false) => args.frames,
         (_, true) => Some(1),
     };
-    let space = match blackboard::Space::builder("camera").domain(domain).open() {
-        Ok(space) => space,
-        Err(blackboard::Error::Interrupted) => return Ok(()),
-        Err(e) => return Err(e).context("cannot connect to the blackboard"),
+    let Some(space) = program.connect()? else {
+        return Ok(());
     };
     let options = RunOptions {
         key: args.key.clone(),

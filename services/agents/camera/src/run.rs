@@ -31,7 +31,7 @@ impl Default for RunOptions {
         RunOptions {
             key: shared::keys::CAMERA.to_owned(),
             fps: 30.0,
-            validity: 0.1,
+            validity: const { shared::keys::declared_validity(shared::keys::CAMERA) },
             priority: 1.0,
             max_frames: None,
             report_every: Duration::from_secs(5),

@@ -16,12 +16,10 @@ use crate::voice::{RobotVoice, Spoken};
 pub const GUARD_PRIORITY: f64 = 2.0;
 /// How long the guard stays after the reply has been heard, so the room's echo is not taken for a command.
 pub const GUARD_RELEASE_AFTER: Duration = Duration::from_millis(500);
-/// Validity of the `name` entry, seconds.
-pub const NAME_VALIDITY: f64 = 2.0;
 /// The guard's sample rate (the listener's).
 const GUARD_RATE: u32 = 16_000;
-/// Largest `dialogue` entry in bytes (its declaration in `shared::keys`).
-const DIALOGUE_MAX: usize = 1000;
+/// Largest `dialogue` entry in bytes.
+const DIALOGUE_MAX: usize = keys::declared_max_len(keys::DIALOGUE);
 /// Tries to get the sample of a valid `features` entry, and the pause between them (about two frames of the
 /// perception agent in all).
 const FEATURE_RETRIES: usize = 10;
@@ -29,10 +27,7 @@ const FEATURE_RETRY_PAUSE: Duration = Duration::from_millis(20);
 /// How long a question waits for the next feature vector when none is valid: one validity of `features` (its
 /// declaration in `shared::keys`), the longest a running perception agent may be between two vectors.
 fn feature_wait() -> Duration {
-    let validity = keys::spec(keys::FEATURES)
-        .and_then(|k| k.validity)
-        .unwrap_or(0.5);
-    Duration::from_secs_f64(validity)
+    Duration::from_secs_f64(const { keys::declared_validity(keys::FEATURES) })
 }
 
 /// The controller agent: its blackboard ports, its memory and its voice.
@@ -277,7 +272,7 @@ impl<'s> Agent<'s> {
         match &reply.name {
             ShownName::Show(name) => note(
                 self.space
-                    .with(Some(NAME_VALIDITY), 1.0)
+                    .with(keys::validity(keys::NAME), 1.0)
                     .write(keys::NAME, name.as_str()),
                 "write `name`",
             ),

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use blackboard::{agent, AgentArgs};
 use clap::{Parser, ValueEnum};
 use controller::{Agent, Loaded, Replies, RobotVoice, VoiceChoice};
 use memory::{CosineConfig, MemoryConfig, MemoryStore, PaperConfig, StoreError};
@@ -26,9 +27,8 @@ enum Kind {
 #[derive(Debug, Parser)]
 #[command(name = "controller", version)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Memory file, locked while the controller runs [default: $CACHE/memory/controller.mem in the default
     /// domain, $CACHE/memory/controller-<domain>.mem in any other].
     #[arg(long)]
@@ -49,24 +49,19 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    blackboard::logging::init("controller");
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e:#}");
-            eprintln!("controller: {e:#}");
-            // Another controller on the same memory file: starting again cannot help until the configuration
-            // changes, which the supervisor reads from this exit code (sysexits' EX_CONFIG).
-            let in_use = e
-                .downcast_ref::<StoreError>()
-                .is_some_and(|e| matches!(e, StoreError::InUse { .. }));
-            if in_use {
-                ExitCode::from(CONFIG_EXIT)
-            } else {
-                ExitCode::FAILURE
-            }
+    agent::exit_with("controller", run(Args::parse()), |e| {
+        tracing::error!("{e:#}");
+        // Another controller on the same memory file: starting again cannot help until the configuration
+        // changes, which the supervisor reads from this exit code (sysexits' EX_CONFIG).
+        let in_use = e
+            .downcast_ref::<StoreError>()
+            .is_some_and(|e| matches!(e, StoreError::InUse { .. }));
+        if in_use {
+            CONFIG_EXIT
+        } else {
+            1
         }
-    }
+    })
 }
 
 fn memory_config(args: &Args) -> anyhow::Result<MemoryConfig> {
@@ -87,7 +82,8 @@ fn memory_config(args: &Args) -> anyhow::Result<MemoryConfig> {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let domain = shared::Domain::resolve(args.domain.as_deref())?;
+    let program = agent::start("controller", &args.common)?;
+    let domain = program.domain();
     let config = memory_config(&args)?;
     let voice = RobotVoice::new(args.voice.clone());
     voice
@@ -96,16 +92,16 @@ fn run(args: Args) -> anyhow::Result<()> {
     let path = args
         .memory
         .clone()
-        .unwrap_or_else(|| controller::default_memory_path(&domain));
+        .unwrap_or_else(|| controller::default_memory_path(domain));
     let store = MemoryStore::new(&path);
     // Held until the process ends: a second controller on this file stops here, before reading it.
     let _lock = store.lock()?;
     let (replies, loaded) = Replies::open(config, store, args.forget_all)
         .with_context(|| format!("cannot open the memory {}", path.display()))?;
     report(&replies, &loaded, args.forget_all);
-    let space = blackboard::Space::builder("controller")
-        .domain(domain)
-        .open()?;
+    let Some(space) = program.connect()? else {
+        return Ok(());
+    };
     let mut agent = Agent::new(&space, replies, voice)?;
     agent.run()?;
     tracing::info!("stopped; the memory {} is saved", path.display());

@@ -10,9 +10,6 @@ use shared::{Face, Mouth};
 /// Tick period of the lips timer, seconds (the paper's 0.25 s).
 pub const TICK_SECONDS: f64 = 0.25;
 
-/// Validity of each `face` write, seconds: a few ticks, so the face expires soon after the agent stops.
-pub const FACE_VALIDITY: f64 = 1.0;
-
 /// The mouth's state from tick to tick.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Lips {

@@ -2,37 +2,32 @@
 //! starts or stops shows at once) drives [`lips::Lips`]; every tick writes the `face` entry with a short
 //! validity, so the face goes away when this agent does.
 
+use std::process::ExitCode;
 use std::time::Duration;
 
-use anyhow::Context;
-use blackboard::{Flow, Space, Waiter, Wake};
+use blackboard::{agent, AgentArgs, Flow, Space, Waiter, Wake};
 use clap::Parser;
-use lips::{Lips, FACE_VALIDITY, TICK_SECONDS};
-use shared::{keys, Domain, Value};
+use lips::{Lips, TICK_SECONDS};
+use shared::{keys, Value};
 
 /// Moves the robot's mouth while it speaks: writes `face` from `speaking` every 0.25 s.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Priority of the `face` writes.
     #[arg(long, default_value_t = 1.0)]
     priority: f64,
 }
 
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
-    blackboard::logging::init("lips");
-    let domain = Domain::resolve(args.domain.as_deref())?;
-    let space = match Space::builder("lips").domain(domain.clone()).open() {
-        Ok(s) => s,
-        // SIGINT/SIGTERM while waiting for the daemon is a normal end.
-        Err(blackboard::Error::Interrupted) => return Ok(()),
-        Err(e) => {
-            return Err(e).with_context(|| format!("cannot connect to the blackboard of {domain}"))
-        }
+fn main() -> ExitCode {
+    agent::exit("lips", run(&Args::parse()))
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let Some(space) = agent::start("lips", &args.common)?.connect()? else {
+        return Ok(());
     };
     tracing::info!("lips: writing {} every {TICK_SECONDS} s", keys::FACE);
 
@@ -64,7 +59,7 @@ fn write_face(space: &Space, lips: &Lips, priority: f64) {
         _ => 0,
     };
     match space
-        .with(Some(FACE_VALIDITY), priority)
+        .with(keys::validity(keys::FACE), priority)
         .write(keys::FACE, lips.face(expression))
     {
         Ok(outcome) if !outcome.accepted() => {

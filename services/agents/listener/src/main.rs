@@ -4,12 +4,13 @@
 mod echo;
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use blackboard::{Space, WriteOptions, WriteOutcome};
+use blackboard::{agent, AgentArgs, WriteOptions, WriteOutcome};
 use clap::Parser;
-use shared::{clock, keys, Audio, AudioHeader, Domain};
+use shared::{clock, keys, Audio, AudioHeader};
 use speech::source::{self, SourceOptions, SourceSpec};
 use speech::vad::{Segmenter, SegmenterConfig};
 
@@ -17,9 +18,8 @@ use speech::vad::{Segmenter, SegmenterConfig};
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// `mic`, `mic:NAME`, `wav:PATH[,PATH...]` (replayed in real time with silence between files), or
     /// `media:PATH[,PATH...]` (the same for the sound of any audio or video file, decoded by ffmpeg).
     #[arg(long, default_value = "mic")]
@@ -44,21 +44,19 @@ struct Args {
     #[arg(long, default_value_t = 1.0)]
     priority: f64,
     /// Seconds an utterance stays valid.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = const { keys::declared_validity(keys::AUDIO) })]
     validity: f64,
 }
 
-fn main() {
-    let args = Args::parse();
-    blackboard::logging::init("listener");
-    if let Err(e) = run(args) {
+fn main() -> ExitCode {
+    agent::exit_with("listener", run(Args::parse()), |e| {
         tracing::error!("{e:#}");
-        eprintln!("listener: {e:#}");
-        std::process::exit(1);
-    }
+        1
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    let program = agent::start("listener", &args.common)?;
     let spec: SourceSpec = args.source.parse()?;
     let options = SourceOptions {
         gap_s: args.gap,
@@ -72,8 +70,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     // Open the device before connecting, so a missing microphone is reported at once.
     let mut input = source::open(&spec, &options)?;
-    let domain = Domain::resolve(args.domain.as_deref())?;
-    let space = Space::builder("listener").domain(domain).open()?;
+    let Some(space) = program.connect()? else {
+        return Ok(());
+    };
     let mut writer = space.payload_writer::<Audio>(keys::AUDIO)?;
     let mut echo = args.echo_dir.map(echo::Echo::new);
     let write_opts = WriteOptions {

@@ -55,7 +55,7 @@ impl Default for PerceptionOptions {
             ort_library: None,
             camera_key: shared::keys::CAMERA.to_owned(),
             features_key: shared::keys::FEATURES.to_owned(),
-            validity: 0.5,
+            validity: const { shared::keys::declared_validity(shared::keys::FEATURES) },
             priority: 1.0,
             report_every: Duration::from_secs(5),
         }

@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use anyhow::Context;
+use blackboard::{agent, AgentArgs};
 use clap::Parser;
 use perception::{Perceiver, PerceptionOptions};
+use shared::keys;
 use vision::{FeatureSelect, RgbFrame, RgbImage};
 
 /// The perception agent: newest camera frame in, feature vector out.
@@ -32,13 +33,13 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     ort_library: Option<PathBuf>,
     /// Key of the frames read.
-    #[arg(long, default_value = shared::keys::CAMERA)]
+    #[arg(long, default_value = keys::CAMERA)]
     camera_key: String,
     /// Key of the features written.
-    #[arg(long, default_value = shared::keys::FEATURES)]
+    #[arg(long, default_value = keys::FEATURES)]
     features_key: String,
     /// Seconds each feature vector stays valid.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = const { keys::declared_validity(keys::FEATURES) })]
     validity: f64,
     /// Write priority.
     #[arg(long, default_value_t = 1.0)]
@@ -52,9 +53,8 @@ struct Args {
     /// With --bench: the image to time on (default: a synthetic 640×480 frame).
     #[arg(long, value_name = "IMAGE", requires = "bench")]
     bench_image: Option<PathBuf>,
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Scheduling niceness (0–19) to run at: the model would otherwise take every core it can from the
     /// transcriber, whose latency the user hears, while a skipped frame costs nothing (the newest is taken).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
@@ -82,18 +82,11 @@ fn parse_feature(s: &str) -> Result<FeatureSelect, String> {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    blackboard::logging::init("perception");
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("perception: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    agent::exit("perception", run(&Args::parse()))
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
+    let program = agent::start("perception", &args.common)?;
     let options = PerceptionOptions {
         model: args.model.clone(),
         feature: args.feature,
@@ -112,14 +105,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(n) = args.bench {
         return bench(args, &mut embedder, n);
     }
-    let domain = shared::Domain::resolve(args.domain.as_deref())?;
-    let space = match blackboard::Space::builder("perception")
-        .domain(domain)
-        .open()
-    {
-        Ok(space) => space,
-        Err(blackboard::Error::Interrupted) => return Ok(()),
-        Err(e) => return Err(e).context("cannot connect to the blackboard"),
+    let Some(space) = program.connect()? else {
+        return Ok(());
     };
     let mut perceiver = Perceiver::new(embedder);
     let stats = perception::run(&space, &mut perceiver, &options)?;

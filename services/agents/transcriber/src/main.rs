@@ -1,21 +1,21 @@
 //! `transcriber`: turns each utterance in `audio` into `text` with Whisper (whisper.cpp through whisper-rs),
 //! ignoring the controller's empty guard sound.
 
+use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use blackboard::{Flow, Space, Waiter, Wake};
+use blackboard::{agent, AgentArgs, Flow, Space, Waiter, Wake};
 use clap::Parser;
-use shared::{clock, keys, Audio, Domain};
+use shared::{clock, keys, Audio};
 use speech::transcriber::{Transcriber, TranscriberConfig};
 
 /// `audio` → Whisper → `text`.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// ggml Whisper model (default: tiny.en in the project cache).
     #[arg(long)]
     model: Option<std::path::PathBuf>,
@@ -23,21 +23,19 @@ struct Args {
     #[arg(long)]
     threads: Option<u32>,
     /// Seconds a transcript stays valid.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = const { keys::declared_validity(keys::TEXT) })]
     validity: f64,
 }
 
-fn main() {
-    let args = Args::parse();
-    blackboard::logging::init("transcriber");
-    if let Err(e) = run(args) {
+fn main() -> ExitCode {
+    agent::exit_with("transcriber", run(Args::parse()), |e| {
         tracing::error!("{e:#}");
-        eprintln!("transcriber: {e:#}");
-        std::process::exit(1);
-    }
+        1
+    })
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    let program = agent::start("transcriber", &args.common)?;
     let mut config = TranscriberConfig::default();
     if let Some(m) = args.model {
         config.model = m;
@@ -47,8 +45,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     // Load the model before connecting, so a missing or corrupt model fails at once.
     let mut whisper = Transcriber::load(config).context("loading the Whisper model")?;
-    let domain = Domain::resolve(args.domain.as_deref())?;
-    let space = Space::builder("transcriber").domain(domain).open()?;
+    let Some(space) = program.connect()? else {
+        return Ok(());
+    };
     let mut audio = space.payload_reader::<Audio>(keys::AUDIO)?;
     let mut waiter = Waiter::new();
     waiter.add_trigger(audio.trigger()?);
@@ -124,8 +123,9 @@ fn step(
         }
     };
     let mut text = transcript.text.clone();
-    if text.len() > 1000 {
-        let mut end = 1000;
+    let longest = const { keys::declared_max_len(keys::TEXT) };
+    if text.len() > longest {
+        let mut end = longest;
         while !text.is_char_boundary(end) {
             end -= 1;
         }

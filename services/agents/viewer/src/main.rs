@@ -7,9 +7,8 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::Context;
-use blackboard::Space;
+use blackboard::{agent, AgentArgs};
 use clap::Parser;
-use shared::Domain;
 use viewer::board_loop::{AgentOptions, ViewerAgent};
 use viewer::encode::JpegOptions;
 use viewer::http::{self, ServeOptions};
@@ -21,9 +20,8 @@ use viewer::{ViewerError, CONFIG_EXIT};
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// TCP port (0: any free port; the address is printed on stdout).
     #[arg(long, default_value_t = 8080)]
     port: u16,
@@ -75,9 +73,7 @@ fn parse_fps(s: &str) -> Result<f64, String> {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    blackboard::logging::init("viewer");
-    match run(args) {
+    match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             let config = e
@@ -107,7 +103,8 @@ fn backtrace_wanted() -> bool {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let domain = Domain::resolve(args.domain.as_deref())?;
+    let program = agent::start("viewer", &args.common)?;
+    let domain = program.domain();
     let ip = http::check_bind(args.bind, args.allow_remote)?;
     let (listener, addr) = http::bind_or_free(SocketAddr::new(ip, args.port), args.or_free_port)?;
 
@@ -132,12 +129,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     std::io::stdout().flush().ok();
     tracing::info!("viewer: serving {url} for domain {domain}");
 
-    let space = match Space::builder("viewer").domain(domain.clone()).open() {
-        Ok(s) => s,
-        Err(blackboard::Error::Interrupted) => return Ok(()),
-        Err(e) => {
-            return Err(e).with_context(|| format!("cannot connect to the blackboard of {domain}"))
-        }
+    let Some(space) = program.connect()? else {
+        return Ok(());
     };
     let agent = ViewerAgent::new(
         &space,

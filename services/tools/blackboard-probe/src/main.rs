@@ -3,21 +3,21 @@
 
 mod bench;
 
+use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use blackboard::{Space, WriteOptions, WriteOutcome};
+use blackboard::{agent, AgentArgs, Space, WriteOptions, WriteOutcome};
 use clap::{Parser, Subcommand};
 use serde_json::json;
-use shared::{clock, Domain, Value};
+use shared::{clock, Value};
 
 /// Blackboard probe processes for tests and benchmarks.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long, global = true)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Agent name written as the writer of entries.
     #[arg(long, global = true, default_value = "bbprobe")]
     name: String,
@@ -98,30 +98,22 @@ fn non_negative_secs(s: &str) -> Result<f64, String> {
     }
 }
 
-fn main() {
-    let args = Args::parse();
-    blackboard::logging::init("bbprobe");
-    if let Err(e) = run(args) {
-        eprintln!("bbprobe: {e:#}");
-        std::process::exit(1);
-    }
-}
-
-fn open(args_domain: Option<&str>, name: &str) -> anyhow::Result<Space> {
-    let domain = Domain::resolve(args_domain)?;
-    Ok(Space::builder(name)
-        .domain(domain)
-        .wait_for_daemon(Some(Duration::from_secs(20)))
-        .request_timeout(Duration::from_secs(5))
-        .open()?)
+fn main() -> ExitCode {
+    agent::exit("bbprobe", run(Args::parse()))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     if let Command::WakeFloor(a) = &args.command {
-        // It measures what lies beneath the blackboard, so it needs no daemon.
+        // It measures what lies beneath the blackboard, so it needs no daemon (nor a domain).
         return bench::wake_floor(a);
     }
-    let space = open(args.domain.as_deref(), &args.name)?;
+    let space = agent::start(&args.name, &args.common)?
+        .connect_with(|b| {
+            b.wait_for_daemon(Some(Duration::from_secs(20)))
+                .request_timeout(Duration::from_secs(5))
+        })?
+        // A probe asked to stop has measured nothing: that is not success.
+        .ok_or(blackboard::Error::Interrupted)?;
     match args.command {
         Command::Hammer {
             key,

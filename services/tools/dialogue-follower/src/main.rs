@@ -7,21 +7,19 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
-use blackboard::{Flow, PayloadReader, Space, Waiter};
+use blackboard::{agent, AgentArgs, Flow, PayloadReader, Space, Waiter};
 use clap::Parser;
 use dialogue_follower::{Exchange, Follower, Judgement, Scenario, Summary};
 use serde::Serialize;
 use shared::value::ValueKind;
-use shared::{clock, keys, Audio, Domain, Value};
+use shared::{clock, keys, Audio, Value};
 
 /// Follows `audio`, `text`, `dialogue` and `speaking`; prints heard → replied with timings.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Isolation domain; default: $WHATISTHIS_DOMAIN or "default".
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    common: AgentArgs,
     /// Judge the dialogue against this replay scenario (scenario.json of scripts/make-scenario).
     #[arg(long)]
     scenario: Option<PathBuf>,
@@ -40,16 +38,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    blackboard::logging::init("dialogue");
-    match run(&args) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::from(1),
-        Err(e) => {
-            eprintln!("dialogue: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    // 2: it could not follow at all, which a scenario step that went wrong (1) must not be taken for.
+    agent::exit_with("dialogue", run(&Args::parse()), |_| 2)
 }
 
 /// The newest seq of each followed key already fed to the follower.
@@ -189,22 +179,18 @@ struct Report<'a> {
 }
 
 fn run(args: &Args) -> anyhow::Result<bool> {
+    let program = agent::start("dialogue", &args.common)?;
     let scenario = args.scenario.as_deref().map(Scenario::load).transpose()?;
     if args.timeout.is_some_and(|t| t.is_nan() || t <= 0.0) {
         anyhow::bail!("--timeout must be a positive number of seconds");
     }
-    let domain = Domain::resolve(args.domain.as_deref())?;
-    let space = match Space::builder("dialogue")
-        .domain(domain.clone())
-        .wait_for_daemon(Some(Duration::from_secs_f64(args.wait.max(0.0))))
-        .open()
-    {
-        Ok(s) => s,
-        Err(blackboard::Error::Interrupted) => return Ok(false),
-        Err(e) => {
-            return Err(e).with_context(|| format!("cannot follow the blackboard of {domain}"))
-        }
+    let Some(space) = program
+        .connect_with(|b| b.wait_for_daemon(Some(Duration::from_secs_f64(args.wait.max(0.0)))))?
+    else {
+        // Stopped before the dialogue could be followed: nothing was judged.
+        return Ok(false);
     };
+    let domain = program.domain();
     let timeout = args
         .timeout
         .or_else(|| scenario.as_ref().map(|s| s.duration_s() + 60.0))

@@ -99,21 +99,8 @@ struct Line<'a> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .init();
-    match run(Args::parse()) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::FAILURE,
-        Err(e) => {
-            eprintln!("embed: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    blackboard::logging::init_at("embed", "warn");
+    blackboard::agent::exit("embed", run(Args::parse()))
 }
 
 /// Returns whether every image was embedded.

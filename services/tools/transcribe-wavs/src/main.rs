@@ -56,21 +56,8 @@ fn load(path: &std::path::Path) -> anyhow::Result<Vec<i16>> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .init();
-    match run(Args::parse()) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::FAILURE,
-        Err(e) => {
-            eprintln!("transcribe: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    blackboard::logging::init_at("transcribe", "warn");
+    blackboard::agent::exit("transcribe", run(Args::parse()))
 }
 
 /// Transcribes every file; `Ok(false)` when some file failed.
