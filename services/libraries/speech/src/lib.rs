@@ -18,6 +18,21 @@
 
 #![warn(missing_docs)]
 
+/// `Debug` for a type holding handles without one of their own (a capture stream, whisper.cpp's state): its
+/// name and the listed fields; `debug_fields!(MicSource: device, device_rate)` shows
+/// `MicSource { device: "default", device_rate: 48000 }`. Defined before the modules so that each can use it.
+macro_rules! debug_fields {
+    ($type:ident: $($field:ident),+) => {
+        impl std::fmt::Debug for $type {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.debug_struct(stringify!($type))
+                    $(.field(stringify!($field), &self.$field))+
+                    .finish()
+            }
+        }
+    };
+}
+
 pub mod media;
 pub mod resample;
 pub mod source;

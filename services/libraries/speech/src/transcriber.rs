@@ -169,14 +169,7 @@ pub struct Transcriber {
     _context: WhisperContext,
 }
 
-impl std::fmt::Debug for Transcriber {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Transcriber")
-            .field("config", &self.config)
-            .field("info", &self.info)
-            .finish()
-    }
-}
+debug_fields!(Transcriber: config, info);
 
 impl Transcriber {
     /// Validates and loads the model and allocates whisper.cpp's state.

@@ -331,10 +331,18 @@ mod tests {
             .collect()
     }
 
-    fn signal(parts: &[(bool, f64)]) -> Vec<i16> {
-        parts
+    /// Silence and speech (a loud tone) in turn, starting with silence, for the given seconds each.
+    fn signal(seconds: &[f64]) -> Vec<i16> {
+        seconds
             .iter()
-            .flat_map(|&(loud, s)| if loud { tone(s, 3000.0) } else { silence(s) })
+            .enumerate()
+            .flat_map(|(i, &s)| {
+                if i % 2 == 1 {
+                    tone(s, 3000.0)
+                } else {
+                    silence(s)
+                }
+            })
             .collect()
     }
 
@@ -364,7 +372,7 @@ mod tests {
 
     #[test]
     fn one_burst_one_utterance_with_lead_in_and_tail() {
-        let s = signal(&[(false, 1.0), (true, 1.0), (false, 1.5)]);
+        let s = signal(&[1.0, 1.0, 1.5]);
         let u = run(&s, 1024);
         assert_eq!(u.len(), 1);
         let d = u[0].duration_s();
@@ -378,49 +386,23 @@ mod tests {
 
     #[test]
     fn short_pause_joins_long_pause_splits() {
-        let joined = run(
-            &signal(&[
-                (false, 0.5),
-                (true, 0.6),
-                (false, 0.2),
-                (true, 0.6),
-                (false, 1.0),
-            ]),
-            1024,
-        );
-        assert_eq!(joined.len(), 1, "a 0.2 s pause must not end the utterance");
-        let joined = run(
-            &signal(&[
-                (false, 0.5),
-                (true, 0.6),
-                (false, 0.3),
-                (true, 0.6),
-                (false, 1.0),
-            ]),
-            1024,
-        );
-        assert_eq!(joined.len(), 1, "a 0.3 s pause must not end the utterance");
-        let split = run(
-            &signal(&[
-                (false, 0.5),
-                (true, 0.6),
-                (false, 0.5),
-                (true, 0.6),
-                (false, 1.0),
-            ]),
-            1024,
-        );
-        assert_eq!(split.len(), 2, "a 0.5 s pause must end the utterance");
+        let two_bursts = |pause: f64| run(&signal(&[0.5, 0.6, pause, 0.6, 1.0]), 1024);
+        for (pause, utterances, what) in [
+            (0.2, 1, "must not end"),
+            (0.3, 1, "must not end"),
+            (0.5, 2, "must end"),
+        ] {
+            let got = two_bursts(pause).len();
+            assert_eq!(got, utterances, "a {pause} s pause {what} the utterance");
+        }
+        let split = two_bursts(0.5);
         assert!(split[0].speech_end_sample < split[1].start_sample + 6 * 1024);
     }
 
     #[test]
     fn clicks_are_dropped() {
-        assert!(run(&signal(&[(false, 0.5), (true, 0.1), (false, 1.0)]), 1024).is_empty());
-        assert_eq!(
-            run(&signal(&[(false, 0.5), (true, 0.5), (false, 1.0)]), 1024).len(),
-            1
-        );
+        assert!(run(&signal(&[0.5, 0.1, 1.0]), 1024).is_empty());
+        assert_eq!(run(&signal(&[0.5, 0.5, 1.0]), 1024).len(), 1);
     }
 
     #[test]
@@ -443,13 +425,7 @@ mod tests {
 
     #[test]
     fn piece_size_does_not_matter() {
-        let s = signal(&[
-            (false, 0.7),
-            (true, 0.8),
-            (false, 0.6),
-            (true, 0.4),
-            (false, 0.9),
-        ]);
+        let s = signal(&[0.7, 0.8, 0.6, 0.4, 0.9]);
         let a = run(&s, 1);
         assert_eq!(a.len(), 2);
         assert_eq!(a, run(&s, 333));
@@ -459,7 +435,7 @@ mod tests {
 
     #[test]
     fn finish_emits_a_phrase_in_progress() {
-        let s = signal(&[(false, 0.5), (true, 1.0)]);
+        let s = signal(&[0.5, 1.0]);
         let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
         assert!(seg.push(&s).is_empty());
         assert!(seg.in_utterance());
@@ -470,13 +446,7 @@ mod tests {
 
     #[test]
     fn positions_continue_across_utterances() {
-        let s = signal(&[
-            (false, 1.0),
-            (true, 0.5),
-            (false, 1.0),
-            (true, 0.5),
-            (false, 1.0),
-        ]);
+        let s = signal(&[1.0, 0.5, 1.0, 0.5, 1.0]);
         let u = run(&s, 1024);
         assert_eq!(u.len(), 2);
         let second_start = u[1].start_sample as f64 / SR as f64;

@@ -265,38 +265,15 @@ mod tests {
 
     #[test]
     fn refuses_other_formats() {
+        use hound::SampleFormat::{Float, Int};
         let dir = tempfile::tempdir().unwrap();
         let cases = [
-            (
-                "f32.wav",
-                spec(16_000, 32, hound::SampleFormat::Float, 1),
-                "32-bit float",
-            ),
-            (
-                "u8.wav",
-                spec(16_000, 8, hound::SampleFormat::Int, 1),
-                "8-bit integer",
-            ),
-            (
-                "i24.wav",
-                spec(16_000, 24, hound::SampleFormat::Int, 1),
-                "24-bit integer",
-            ),
-            (
-                "i32.wav",
-                spec(16_000, 32, hound::SampleFormat::Int, 1),
-                "32-bit integer",
-            ),
-            (
-                "44k.wav",
-                spec(44_100, 16, hound::SampleFormat::Int, 1),
-                "44100 Hz",
-            ),
-            (
-                "4ch.wav",
-                spec(16_000, 16, hound::SampleFormat::Int, 4),
-                "4 channels",
-            ),
+            ("f32.wav", spec(16_000, 32, Float, 1), "32-bit float"),
+            ("u8.wav", spec(16_000, 8, Int, 1), "8-bit integer"),
+            ("i24.wav", spec(16_000, 24, Int, 1), "24-bit integer"),
+            ("i32.wav", spec(16_000, 32, Int, 1), "32-bit integer"),
+            ("44k.wav", spec(44_100, 16, Int, 1), "44100 Hz"),
+            ("4ch.wav", spec(16_000, 16, Int, 4), "4 channels"),
         ];
         for (name, s, needle) in cases {
             let p = dir.path().join(name);

@@ -32,14 +32,7 @@ pub struct MicSource {
     chunk: usize,
 }
 
-impl std::fmt::Debug for MicSource {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("MicSource")
-            .field("device", &self.device)
-            .field("device_rate", &self.device_rate)
-            .finish()
-    }
-}
+debug_fields!(MicSource: device, device_rate);
 
 impl MicSource {
     /// Opens the default input device (`None`) or the one whose name or id is `name`, and starts capturing.
