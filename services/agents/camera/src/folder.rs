@@ -455,17 +455,25 @@ mod tests {
         );
     }
 
-    #[test]
-    fn held_images_of_a_large_folder_are_decoded_once() {
+    /// A frame size two of which exceed the folder source's cache.
+    const LARGE: FrameSize = FrameSize {
+        width: 8192,
+        height: 8192,
+    };
+
+    /// A folder of a.png (grey 30), a broken b.png and c.png (grey 40).
+    fn grey_30_broken_grey_40() -> tempfile::TempDir {
         let dir = tempfile::tempdir().unwrap();
         png(dir.path(), "a.png", 8, 8, 30);
         std::fs::write(dir.path().join("b.png"), b"broken").unwrap();
         png(dir.path(), "c.png", 8, 8, 40);
-        let size = FrameSize {
-            width: 8192,
-            height: 8192,
-        };
-        let mut source = FolderSource::open(dir.path(), size, true)
+        dir
+    }
+
+    #[test]
+    fn held_images_of_a_large_folder_are_decoded_once() {
+        let dir = grey_30_broken_grey_40();
+        let mut source = FolderSource::open(dir.path(), LARGE, true)
             .unwrap()
             .with_hold(Duration::from_secs(1));
         let pending = |s: &FolderSource| match &s.frames {
@@ -487,16 +495,9 @@ mod tests {
 
     #[test]
     fn large_folders_are_decoded_frame_by_frame() {
-        let dir = tempfile::tempdir().unwrap();
-        png(dir.path(), "a.png", 8, 8, 30);
-        std::fs::write(dir.path().join("b.png"), b"broken").unwrap();
-        png(dir.path(), "c.png", 8, 8, 40);
-        // Two 8192×8192 frames exceed the cache, so this source streams.
-        let size = FrameSize {
-            width: 8192,
-            height: 8192,
-        };
-        let mut source = FolderSource::open(dir.path(), size, true).unwrap();
+        let dir = grey_30_broken_grey_40();
+        // Two LARGE frames exceed the cache, so this source streams.
+        let mut source = FolderSource::open(dir.path(), LARGE, true).unwrap();
         assert!(matches!(source.frames, Frames::Streamed { .. }));
         source.prepare(1).unwrap();
         source.prepare(2).unwrap();

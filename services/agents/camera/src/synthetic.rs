@@ -87,6 +87,10 @@ impl FrameSource for SyntheticSource {
 mod tests {
     use super::*;
 
+    fn source(width: u32, height: u32) -> SyntheticSource {
+        SyntheticSource::new(FrameSize { width, height })
+    }
+
     fn frame(source: &mut SyntheticSource, seq: u64) -> Vec<u8> {
         source.prepare(seq).unwrap();
         let mut out = vec![1u8; source.size().bytes()];
@@ -97,10 +101,7 @@ mod tests {
     #[test]
     fn frames_differ_and_every_size_works() {
         for (w, h) in [(16, 16), (1, 1), (640, 480), (17, 3)] {
-            let mut s = SyntheticSource::new(FrameSize {
-                width: w,
-                height: h,
-            });
+            let mut s = source(w, h);
             let a = frame(&mut s, 1);
             let b = frame(&mut s, 2);
             assert_eq!(a.len(), (w * h * 3) as usize);
@@ -112,11 +113,7 @@ mod tests {
 
     #[test]
     fn the_bands_move() {
-        let size = FrameSize {
-            width: 640,
-            height: 480,
-        };
-        let mut s = SyntheticSource::new(size);
+        let mut s = source(640, 480);
         let a = frame(&mut s, 1);
         let b = frame(&mut s, 2);
         // Below the text, row y of frame 2 is row y - SPEED of frame 1.
