@@ -1,6 +1,7 @@
 //! PNG line charts: accuracy against the number of classes (the paper's Fig. 8), against the view gap, and the
 //! unknown-object trade-off.
 
+use std::ops::Range;
 use std::path::Path;
 
 use anyhow::{anyhow, Result};
@@ -14,23 +15,24 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
-/// A chart to draw.
+/// A chart to draw. Its y axis is a rate, 0 to 1, as every chart of the evaluation shows one.
 pub struct Chart<'a> {
     /// Title above the plot.
-    pub title: &'a str,
+    pub title: String,
     /// Label of the x axis.
     pub x_label: &'a str,
     /// Label of the y axis.
     pub y_label: &'a str,
     /// x range.
-    pub x: (f64, f64),
-    /// y range.
-    pub y: (f64, f64),
+    pub x: Range<f64>,
     /// Lines, drawn in order with a fixed palette.
     pub series: Vec<Series>,
     /// Single points to mark, one per series (e.g. the memory's own threshold), or empty.
     pub marks: Vec<Option<(f64, f64)>>,
 }
+
+/// The y range: a little above 1, so a line at 1 is not drawn on the frame.
+const RATE: Range<f64> = 0.0..1.02;
 
 const PALETTE: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
@@ -47,14 +49,18 @@ pub fn draw(path: &Path, chart: &Chart<'_>) -> Result<()> {
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| fail(&e))?;
     let mut ctx = ChartBuilder::on(&root)
-        .caption(chart.title, ("sans-serif", 22))
+        .caption(chart.title.as_str(), ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(42)
         .y_label_area_size(56)
-        .build_cartesian_2d(chart.x.0..chart.x.1, chart.y.0..chart.y.1)
+        .build_cartesian_2d(chart.x.clone(), RATE)
         .map_err(|e| fail(&e))?;
     // Class counts and degrees read better without decimals; fractions keep one.
-    let decimals = if chart.x.1 - chart.x.0 > 2.0 { 0 } else { 1 };
+    let decimals = if chart.x.end - chart.x.start > 2.0 {
+        0
+    } else {
+        1
+    };
     let x_format = move |x: &f64| format!("{x:.decimals$}");
     ctx.configure_mesh()
         .x_label_formatter(&x_format)
@@ -102,22 +108,20 @@ mod tests {
 
     #[test]
     fn draws_a_png() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("c.png");
+        let png = tempfile::Builder::new().suffix(".png").tempfile().unwrap();
         let chart = Chart {
-            title: "test",
+            title: "test".into(),
             x_label: "x",
             y_label: "y",
-            x: (0.0, 3.0),
-            y: (0.0, 1.0),
+            x: 0.0..3.0,
             series: vec![Series {
                 label: "a".into(),
                 points: vec![(1.0, 0.5), (2.0, 0.7)],
             }],
             marks: vec![Some((1.5, 0.6))],
         };
-        draw(&path, &chart).unwrap();
-        let bytes = std::fs::read(&path).unwrap();
+        draw(png.path(), &chart).unwrap();
+        let bytes = std::fs::read(png.path()).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"));
     }
 }

@@ -39,6 +39,17 @@ pub fn plots(
             run.model,
             run.feature.replace(':', "_")
         );
+        let title = |what: &str| {
+            format!(
+                "{}: {} {} — {what}",
+                evaluation.dataset, run.model, run.feature
+            )
+        };
+        let draw = |suffix: &str, chart: Chart| -> Result<String> {
+            let name = format!("{stem}-{suffix}.png");
+            plots::draw(&out.join(&name), &chart)?;
+            Ok(name)
+        };
         let mut files = RunPlots::default();
         if let Some(inc) = &run.incremental {
             for (curves, suffix, how) in [
@@ -49,7 +60,6 @@ pub fn plots(
                     "correcting the newest class",
                 ),
             ] {
-                let name = format!("{stem}-{suffix}.png");
                 let series = memories
                     .iter()
                     .filter_map(|m| curves.get(m.name()).map(|c| (m, c)))
@@ -58,27 +68,20 @@ pub fn plots(
                         points: curve_points(c),
                     })
                     .collect();
-                let title = format!(
-                    "{}: {} {} — {how}",
-                    evaluation.dataset, run.model, run.feature
-                );
-                plots::draw(
-                    &out.join(&name),
-                    &Chart {
-                        title: &title,
+                files.incremental.push(draw(
+                    suffix,
+                    Chart {
+                        title: title(how),
                         x_label: "classes named",
                         y_label: "accuracy over their images",
-                        x: (0.5, inc.order.len() as f64 + 0.5),
-                        y: (0.0, 1.02),
+                        x: 0.5..inc.order.len() as f64 + 0.5,
                         series,
                         marks: Vec::new(),
                     },
-                )?;
-                files.incremental.push(name);
+                )?);
             }
         }
         if let Some(bins) = &run.view_gap {
-            let name = format!("{stem}-view-gap.png");
             let series = memories
                 .iter()
                 .map(|m| Series {
@@ -89,26 +92,19 @@ pub fn plots(
                         .collect(),
                 })
                 .collect();
-            let title = format!(
-                "{}: {} {} — one-shot by view gap",
-                evaluation.dataset, run.model, run.feature
-            );
-            plots::draw(
-                &out.join(&name),
-                &Chart {
-                    title: &title,
+            files.view_gap = Some(draw(
+                "view-gap",
+                Chart {
+                    title: title("one-shot by view gap"),
                     x_label: "angle from the named view (degrees)",
                     y_label: "accuracy",
-                    x: (0.0, 185.0),
-                    y: (0.0, 1.02),
+                    x: 0.0..185.0,
                     series,
                     marks: Vec::new(),
                 },
-            )?;
-            files.view_gap = Some(name);
+            )?);
         }
         if let Some(unknown) = &run.unknown {
-            let name = format!("{stem}-unknown.png");
             let chosen: Vec<_> = memories
                 .iter()
                 .filter_map(|m| unknown.get(m.name()).map(|u| (m, u)))
@@ -131,23 +127,17 @@ pub fn plots(
                     Some((1.0 - t.unknown_rejection(), t.known_accuracy()))
                 })
                 .collect();
-            let title = format!(
-                "{}: {} {} — unknown objects",
-                evaluation.dataset, run.model, run.feature
-            );
-            plots::draw(
-                &out.join(&name),
-                &Chart {
-                    title: &title,
+            files.unknown = Some(draw(
+                "unknown",
+                Chart {
+                    title: title("unknown objects"),
                     x_label: "unknown objects given a name (× = the memory's own threshold)",
                     y_label: "known objects named correctly",
-                    x: (0.0, 1.0),
-                    y: (0.0, 1.02),
+                    x: 0.0..1.0,
                     series,
                     marks,
                 },
-            )?;
-            files.unknown = Some(name);
+            )?);
         }
         all.push(files);
     }

@@ -128,6 +128,17 @@ impl Summary {
             mean_us: h.mean() / 1e3,
         }
     }
+
+    /// p50, p90, p99, p99.9 and the largest, µs: the latency columns of the reports, in their order.
+    pub fn percentiles(&self) -> [f64; 5] {
+        [
+            self.p50_us,
+            self.p90_us,
+            self.p99_us,
+            self.p999_us,
+            self.max_us,
+        ]
+    }
 }
 
 #[cfg(test)]

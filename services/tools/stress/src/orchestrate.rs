@@ -162,7 +162,7 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     };
     let d = setup.domain.name().to_owned();
     let mut kids = Children::new(&setup.work.join("logs"))?;
-    kids.spawn("daemon", "daemon", &daemon, &args(&["--domain", &d]))?;
+    kids.spawn("daemon", "daemon", &daemon, &args(&[], &[("--domain", &d)]))?;
     let keys: Vec<String> = match (p.subscriber, p.mode) {
         (SubscriberKind::Perception, _) => vec![shared::keys::CAMERA.to_owned()],
         (_, Mode::Keys) => (0..p.publishers).map(|i| format!("stress/{i}")).collect(),
@@ -170,36 +170,31 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     };
     // Long enough that the top publisher's entry never lapses between two of its frames.
     let validity = (3.0 / p.fps).max(0.1);
-    for i in 0..p.publishers {
-        let key = &keys[i.min(keys.len() - 1)];
-        let priority = match p.mode {
-            Mode::Keys => 1.0,
-            Mode::Priorities => (i + 1) as f64,
-        };
-        kids.spawn(
-            &format!("camera {i}"),
-            "publisher",
-            &camera,
-            &args(&[
-                "--source",
-                "synthetic",
-                "--key",
-                key,
-                "--size",
-                &p.size.to_string(),
-                "--fps",
-                &p.fps.to_string(),
-                "--priority",
-                &priority.to_string(),
-                "--validity",
-                &validity.to_string(),
-                "--report-every",
-                "60",
-                "--domain",
-                &d,
-            ]),
-        )?;
-    }
+    spawn_each(
+        &mut kids,
+        p.publishers,
+        ("camera", "publisher"),
+        &camera,
+        |i| {
+            let priority = match p.mode {
+                Mode::Keys => 1.0,
+                Mode::Priorities => (i + 1) as f64,
+            };
+            args(
+                &[],
+                &[
+                    ("--source", "synthetic"),
+                    ("--key", &keys[i.min(keys.len() - 1)]),
+                    ("--size", &p.size.to_string()),
+                    ("--fps", &p.fps.to_string()),
+                    ("--priority", &priority.to_string()),
+                    ("--validity", &validity.to_string()),
+                    ("--report-every", "60"),
+                    ("--domain", &d),
+                ],
+            )
+        },
+    )?;
     let (read_keys, kind) = match &perception {
         Some(bin) => {
             // Its info log says when the model is loaded and it reads frames; the window opens after that, so
@@ -208,7 +203,7 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
                 "perception",
                 "perception",
                 bin,
-                &args(&["--domain", &d]),
+                &args(&[], &[("--domain", &d)]),
                 &[("RUST_LOG", "info")],
             )?;
             kids.wait_for_log(k, "perception: `", Instant::now() + PERCEPTION_START)?;
@@ -217,27 +212,24 @@ fn zero_copy(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
         None => (keys.clone(), "frame"),
     };
     let (t0, t1) = window(setup, p);
-    let mut subs = Vec::new();
-    for j in 0..p.subscribers {
-        subs.push(kids.spawn(
-            &format!("subscriber {j}"),
-            "subscriber",
-            &me,
-            &args(&[
-                "subscribe",
-                "--domain",
-                &d,
-                "--keys",
-                &read_keys.join(","),
-                "--kind",
-                kind,
-                "--start-ns",
-                &t0.to_string(),
-                "--end-ns",
-                &t1.to_string(),
-            ]),
-        )?);
-    }
+    let subs = spawn_each(
+        &mut kids,
+        p.subscribers,
+        ("subscriber", "subscriber"),
+        &me,
+        |_| {
+            args(
+                &["subscribe"],
+                &[
+                    ("--domain", &d),
+                    ("--keys", &read_keys.join(",")),
+                    ("--kind", kind),
+                    ("--start-ns", &t0.to_string()),
+                    ("--end-ns", &t1.to_string()),
+                ],
+            )
+        },
+    )?;
     let reports = watch(&mut kids, &subs, t0, t1)?;
     kids.stop_all(Duration::from_secs(3));
     let counted = match (p.subscriber, p.mode) {
@@ -265,29 +257,25 @@ fn copying(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     let paths: Vec<PathBuf> = (0..p.publishers)
         .map(|i| sockets.join(format!("p{i}.sock")))
         .collect();
-    let mut pubs = Vec::new();
-    for (i, path) in paths.iter().enumerate() {
-        pubs.push(kids.spawn(
-            &format!("copy publisher {i}"),
-            "publisher",
-            &me,
-            &args(&[
-                "copy-publish",
-                "--socket",
-                &path.display().to_string(),
-                "--size",
-                &p.size.to_string(),
-                "--fps",
-                &p.fps.to_string(),
-                "--subscribers",
-                &p.subscribers.to_string(),
-                "--index",
-                &i.to_string(),
-                "--end-ns",
-                &t1.to_string(),
-            ]),
-        )?);
-    }
+    let pubs = spawn_each(
+        &mut kids,
+        p.publishers,
+        ("copy publisher", "publisher"),
+        &me,
+        |i| {
+            args(
+                &["copy-publish"],
+                &[
+                    ("--socket", &paths[i].display().to_string()),
+                    ("--size", &p.size.to_string()),
+                    ("--fps", &p.fps.to_string()),
+                    ("--subscribers", &p.subscribers.to_string()),
+                    ("--index", &i.to_string()),
+                    ("--end-ns", &t1.to_string()),
+                ],
+            )
+        },
+    )?;
     kids.one_line_each(
         &pubs,
         instant_at(t0) + Duration::from_secs(10),
@@ -295,23 +283,22 @@ fn copying(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
         is_ready,
     )?;
     let joined: Vec<String> = paths.iter().map(|x| x.display().to_string()).collect();
-    let mut subs = Vec::new();
-    for j in 0..p.subscribers {
-        subs.push(kids.spawn(
-            &format!("copy subscriber {j}"),
-            "subscriber",
-            &me,
-            &args(&[
-                "copy-subscribe",
-                "--sockets",
-                &joined.join(","),
-                "--start-ns",
-                &t0.to_string(),
-                "--end-ns",
-                &t1.to_string(),
-            ]),
-        )?);
-    }
+    let subs = spawn_each(
+        &mut kids,
+        p.subscribers,
+        ("copy subscriber", "subscriber"),
+        &me,
+        |_| {
+            args(
+                &["copy-subscribe"],
+                &[
+                    ("--sockets", &joined.join(",")),
+                    ("--start-ns", &t0.to_string()),
+                    ("--end-ns", &t1.to_string()),
+                ],
+            )
+        },
+    )?;
     let reports = watch(&mut kids, &subs, t0, t1);
     kids.stop_all(Duration::from_secs(3));
     let _ = std::fs::remove_dir_all(&sockets);
@@ -319,8 +306,28 @@ fn copying(setup: &Setup, p: &Point) -> anyhow::Result<Phase> {
     phase(&mut kids, reports?, Counted::All, expected)
 }
 
-fn args(a: &[&str]) -> Vec<String> {
-    a.iter().map(|s| (*s).to_owned()).collect()
+/// Starts `n` children of `program`, the i-th named "NAME i" in `role` with the command line `command(i)`;
+/// returns their indices.
+fn spawn_each(
+    kids: &mut Children,
+    n: usize,
+    (name, role): (&str, &'static str),
+    program: &Path,
+    command: impl Fn(usize) -> Vec<String>,
+) -> anyhow::Result<Vec<usize>> {
+    (0..n)
+        .map(|i| Ok(kids.spawn(&format!("{name} {i}"), role, program, &command(i))?))
+        .collect()
+}
+
+/// A command line: `words`, then each `--flag value` of `options`.
+fn args(words: &[&str], options: &[(&str, &str)]) -> Vec<String> {
+    let options = options.iter().flat_map(|(flag, value)| [flag, value]);
+    words
+        .iter()
+        .chain(options)
+        .map(|s| (*s).to_owned())
+        .collect()
 }
 
 fn is_ready(line: &str) -> bool {

@@ -158,25 +158,19 @@ pub fn check(p: &Point, room: &Room) -> anyhow::Result<()> {
     if !(p.duration.is_finite() && p.duration > 0.0) {
         bail!("--duration must be above 0 seconds (got {})", p.duration);
     }
-    if p.publishers == 0 {
-        bail!("--publishers must be at least 1");
-    }
-    if p.publishers > MAX_PUBLISHERS {
-        bail!(
-            "{} publishers is beyond the domain's maximum of {MAX_PUBLISHERS} publishers per payload channel \
-             (blackboard/src/ipc.rs, max_publishers); use at most {MAX_PUBLISHERS}",
-            p.publishers
-        );
-    }
-    if p.subscribers == 0 {
-        bail!("--subscribers must be at least 1");
-    }
-    if p.subscribers > MAX_SUBSCRIBERS {
-        bail!(
-            "{} subscribers is beyond the domain's maximum of {MAX_SUBSCRIBERS} subscribers per payload channel \
-             (blackboard/src/ipc.rs, max_subscribers); use at most {MAX_SUBSCRIBERS}",
-            p.subscribers
-        );
+    for (n, what, max) in [
+        (p.publishers, "publishers", MAX_PUBLISHERS),
+        (p.subscribers, "subscribers", MAX_SUBSCRIBERS),
+    ] {
+        if n == 0 {
+            bail!("--{what} must be at least 1");
+        }
+        if n > max {
+            bail!(
+                "{n} {what} is beyond the domain's maximum of {max} {what} per payload channel \
+                 (blackboard/src/ipc.rs, max_{what}); use at most {max}"
+            );
+        }
     }
     let bytes = p.size.bytes();
     if bytes == 0 {
@@ -192,27 +186,27 @@ pub fn check(p: &Point, room: &Room) -> anyhow::Result<()> {
         );
     }
     let need = shm_needed(p);
-    if need > room.shm_free {
-        bail!(
-            "{} publishers of {} frames ({} bytes) with {} subscribers may need {} MiB of shared memory, but /dev/shm \
-             has {} MiB free: use smaller frames or fewer publishers or subscribers",
+    let needs = || {
+        format!(
+            "{} publishers of {} frames ({bytes} bytes) with {} subscribers may need {} MiB",
             p.publishers,
             p.size,
-            bytes,
             p.subscribers,
-            need >> 20,
+            need >> 20
+        )
+    };
+    let fewer = "use smaller frames or fewer publishers or subscribers";
+    if need > room.shm_free {
+        bail!(
+            "{} of shared memory, but /dev/shm has {} MiB free: {fewer}",
+            needs(),
             room.shm_free >> 20
         );
     }
     if need > room.mem_available / 2 {
         bail!(
-            "{} publishers of {} frames ({} bytes) with {} subscribers may need {} MiB of memory, more than half of \
-             the {} MiB available: use smaller frames or fewer publishers or subscribers",
-            p.publishers,
-            p.size,
-            bytes,
-            p.subscribers,
-            need >> 20,
+            "{} of memory, more than half of the {} MiB available: {fewer}",
+            needs(),
             room.mem_available >> 20
         );
     }

@@ -9,6 +9,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use serde::Serialize;
 
+use crate::histograms::Summary;
 use crate::orchestrate::Phase;
 use crate::plan::{Mode, SubscriberKind};
 
@@ -103,9 +104,10 @@ pub fn table(points: &[PointResult]) -> String {
         };
         let ratio = |r: Option<f64>| r.map(|r| format!("{r:.1}×")).unwrap_or_else(|| "–".into());
         let sub_cpu = z.cpu_of("subscriber") + z.cpu_of("perception");
+        let latency = z.latency.percentiles().map(|v| format!("{v:.0}"));
         let _ = writeln!(
             s,
-            "| {:?} | {:?} | {} | {} | {}×{} ({}) | {} | {}/{} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {} | {} | {} | {} | {} | \
+            "| {:?} | {:?} | {} | {} | {}×{} ({}) | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | \
              {:.1} / {:.1} / {:.1} | {} | {:.1}–{:.1} |",
             p.sweep,
             p.mode,
@@ -118,11 +120,7 @@ pub fn table(points: &[PointResult]) -> String {
             z.frames,
             z.expected,
             z.dropped,
-            z.latency.p50_us,
-            z.latency.p90_us,
-            z.latency.p99_us,
-            z.latency.p999_us,
-            z.latency.max_us,
+            latency.join(" | "),
             cp50,
             cp99,
             cdrop,
@@ -148,12 +146,17 @@ pub fn csv(points: &[PointResult], path: &Path) -> anyhow::Result<()> {
          copy_cpu_subscribers,load_before,load_after\n",
     );
     let opt = |v: Option<f64>| v.map(|v| format!("{v:.3}")).unwrap_or_default();
+    // Five columns, empty where the copying phase was skipped.
+    let percentiles = |l: Option<&Summary>| match l {
+        Some(l) => l.percentiles().map(|v| format!("{v:.3}")).join(","),
+        None => [""; 5].join(","),
+    };
     for p in points {
         let z = &p.zero_copy;
         let c = p.copying.as_ref();
         let _ = writeln!(
             s,
-            "{:?},{:?},{:?},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{},{},{},{:.2},{:.2},{:.2},{},{},{:.2},{:.2}",
+            "{:?},{:?},{:?},{},{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{},{:.2},{:.2},{:.2},{},{},{:.2},{:.2}",
             p.sweep,
             p.mode,
             p.subscriber,
@@ -167,19 +170,11 @@ pub fn csv(points: &[PointResult], path: &Path) -> anyhow::Result<()> {
             z.frames,
             z.expected,
             z.dropped,
-            z.latency.p50_us,
-            z.latency.p90_us,
-            z.latency.p99_us,
-            z.latency.p999_us,
-            z.latency.max_us,
+            percentiles(Some(&z.latency)),
             z.latency.mean_us,
             c.map(|c| c.frames.to_string()).unwrap_or_default(),
             c.map(|c| c.dropped.to_string()).unwrap_or_default(),
-            opt(c.map(|c| c.latency.p50_us)),
-            opt(c.map(|c| c.latency.p90_us)),
-            opt(c.map(|c| c.latency.p99_us)),
-            opt(c.map(|c| c.latency.p999_us)),
-            opt(c.map(|c| c.latency.max_us)),
+            percentiles(c.map(|c| &c.latency)),
             opt(p.ratio_p50),
             opt(p.ratio_p99),
             z.cpu_of("publisher"),
@@ -248,16 +243,20 @@ fn y_label(y: &f64) -> String {
     }
 }
 
-/// Draws latency percentiles against `x` (logarithmic when `log_x`) into `path`.
-fn plot(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    log_x: bool,
-    lines: &[Series],
-    x_ticks: usize,
-    x_format: &dyn Fn(&f64) -> String,
-) -> anyhow::Result<()> {
+/// The x axis of a plot.
+struct XAxis<'a> {
+    /// Its description.
+    label: &'a str,
+    /// Logarithmic (frame sizes) or linear (publishers).
+    log: bool,
+    /// How many labels at most.
+    ticks: usize,
+    /// A label's text.
+    format: &'a dyn Fn(&f64) -> String,
+}
+
+/// Draws latency percentiles against `x` into `path`.
+fn plot(path: &Path, title: &str, x: &XAxis<'_>, lines: &[Series]) -> anyhow::Result<()> {
     let all: Vec<(f64, f64)> = lines
         .iter()
         .flat_map(|s| s.points.iter().copied())
@@ -291,12 +290,12 @@ fn plot(
             let mut chart = $chart;
             chart
                 .configure_mesh()
-                .x_desc(x_label)
+                .x_desc(x.label)
                 .y_desc("latency, µs (log)")
-                .x_labels(x_ticks)
+                .x_labels(x.ticks)
                 .y_labels(60)
                 .max_light_lines(2)
-                .x_label_formatter(x_format)
+                .x_label_formatter(x.format)
                 .y_label_formatter(&y_label)
                 .draw()
                 .map_err(|e| draw(&e))?;
@@ -334,7 +333,7 @@ fn plot(
                 .map_err(|e| draw(&e))?;
         }};
     }
-    if log_x {
+    if x.log {
         finish!(builder
             .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), (y0..y1).log_scale())
             .map_err(|e| draw(&e))?);
@@ -356,44 +355,43 @@ pub fn plots(points: &[PointResult], out: &Path) -> anyhow::Result<Vec<PathBuf>>
         .collect();
     if by_n.len() >= 2 {
         let f = &by_n[0];
+        let title = format!(
+            "Latency vs publishers ({}×{} RGB, {} fps, {} subscribers)",
+            f.width, f.height, f.fps, f.subscribers
+        );
+        // Whole numbers of publishers only.
+        let whole = |x: &f64| {
+            if (x - x.round()).abs() < 1e-6 {
+                format!("{x:.0}")
+            } else {
+                String::new()
+            }
+        };
+        let x = XAxis {
+            label: "publishers",
+            log: false,
+            ticks: by_n.len().max(2) * 2,
+            format: &whole,
+        };
         let path = out.join("stress-publishers.png");
-        plot(
-            &path,
-            &format!(
-                "Latency vs publishers ({}×{} RGB, {} fps, {} subscribers)",
-                f.width, f.height, f.fps, f.subscribers
-            ),
-            "publishers",
-            false,
-            &series(&by_n, |p| p.publishers as f64),
-            by_n.len().max(2) * 2,
-            &|x| {
-                // Whole numbers of publishers only.
-                if (x - x.round()).abs() < 1e-6 {
-                    format!("{x:.0}")
-                } else {
-                    String::new()
-                }
-            },
-        )?;
+        plot(&path, &title, &x, &series(&by_n, |p| p.publishers as f64))?;
         written.push(path);
     }
     let by_size: Vec<&PointResult> = points.iter().filter(|p| p.sweep == Sweep::Sizes).collect();
     if by_size.len() >= 2 {
         let f = &by_size[0];
+        let title = format!(
+            "Latency vs frame size ({} publishers, {} fps, {} subscribers)",
+            f.publishers, f.fps, f.subscribers
+        );
+        let x = XAxis {
+            label: "frame size (log)",
+            log: true,
+            ticks: 6,
+            format: &|x| size_label(*x as usize),
+        };
         let path = out.join("stress-sizes.png");
-        plot(
-            &path,
-            &format!(
-                "Latency vs frame size ({} publishers, {} fps, {} subscribers)",
-                f.publishers, f.fps, f.subscribers
-            ),
-            "frame size (log)",
-            true,
-            &series(&by_size, |p| p.bytes as f64),
-            6,
-            &|x| size_label(*x as usize),
-        )?;
+        plot(&path, &title, &x, &series(&by_size, |p| p.bytes as f64))?;
         written.push(path);
     }
     Ok(written)

@@ -41,34 +41,18 @@ const TAIL: Duration = Duration::from_millis(300);
 /// Runs the subscriber; prints `{"ready":true}` once listening and one [`Report`] line at the end.
 pub fn run(space: &Space, a: &SubscribeArgs) -> anyhow::Result<()> {
     match a.kind {
-        Kind::Frame => {
-            let readers = a
-                .keys
-                .iter()
-                .map(|k| space.payload_reader::<Frame>(k))
-                .collect::<Result<Vec<_>, _>>()
-                .context("open the frame readers")?;
-            listen(a, readers, |v, key| {
-                let h = v.header();
-                (stamp_key(key, h.tag.origin), h.frame_seq, h.tag.written_ns)
-            })
-        }
-        Kind::Features => {
-            let readers = a
-                .keys
-                .iter()
-                .map(|k| space.payload_reader::<Features>(k))
-                .collect::<Result<Vec<_>, _>>()
-                .context("open the feature readers")?;
-            listen(a, readers, |v, key| {
-                let h: &FeatureHeader = v.header();
-                (
-                    stamp_key(key, h.tag.origin),
-                    h.frame_seq,
-                    h.frame_captured_ns,
-                )
-            })
-        }
+        Kind::Frame => listen::<Frame>(space, a, "frame", |v, key| {
+            let h = v.header();
+            (stamp_key(key, h.tag.origin), h.frame_seq, h.tag.written_ns)
+        }),
+        Kind::Features => listen::<Features>(space, a, "feature", |v, key| {
+            let h: &FeatureHeader = v.header();
+            (
+                stamp_key(key, h.tag.origin),
+                h.frame_seq,
+                h.frame_captured_ns,
+            )
+        }),
     }
 }
 
@@ -78,11 +62,20 @@ fn stamp_key(key: &str, origin: u64) -> String {
     format!("{key}/{origin:016x}")
 }
 
+/// Reads the `what` payloads of every key, stamping each sample (its stream, sequence number and the time the
+/// latency counts from) with `stamp`.
 fn listen<P: shared::payload::PayloadType>(
+    space: &Space,
     a: &SubscribeArgs,
-    mut readers: Vec<PayloadReader<'_, P>>,
+    what: &str,
     stamp: impl Fn(&blackboard::PayloadView<'_, P>, &str) -> (String, u64, u64),
 ) -> anyhow::Result<()> {
+    let mut readers = a
+        .keys
+        .iter()
+        .map(|k| space.payload_reader::<P>(k))
+        .collect::<Result<Vec<PayloadReader<'_, P>>, _>>()
+        .with_context(|| format!("open the {what} readers"))?;
     let mut waiter = Waiter::new();
     for r in &readers {
         waiter.add_trigger(r.trigger()?);
