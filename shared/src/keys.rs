@@ -1,6 +1,7 @@
 //! The system's keys, declared once: their kind, largest size and usual validity (docs/paper.md, the agent table).
-//! Any other key may be written without declaration, like the paper's dictionary; its kind is then fixed by
-//! its first write.
+//! The daemon checks writes against the kind and size; the writers take their validity and size from here
+//! ([`validity`], [`max_len`]) rather than restating them. Any other key may be written without declaration, like
+//! the paper's dictionary; its kind is then fixed by its first write.
 
 use crate::value::ValueKind;
 
@@ -87,6 +88,7 @@ pub const SYSTEM_KEYS: &[KeySpec] = &[
         name: FACE,
         kind: ValueKind::Face,
         max_len: 2,
+        // A few of the lips agent's 0.25 s ticks, so the face goes soon after that agent does.
         validity: Some(1.0),
         about: "mouth state and expression",
     },

@@ -150,12 +150,12 @@ fn run(args: Args) -> anyhow::Result<u8> {
             let outcome = space.with(None, priority).invalidate(&key)?;
             Ok(report(&outcome))
         }
+        Command::Hz { key, duration } => hz(&space, &key, duration),
         Command::Watch {
             key,
             count,
             duration,
         } => watch(&space, &key, count, duration),
-        Command::Hz { key, duration } => hz(&space, &key, duration),
     }
 }
 

@@ -57,15 +57,15 @@ pub struct RunReport {
 /// Why the loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
+    /// Options that cannot work (checked before the first frame).
+    #[error("{0}")]
+    Options(String),
     /// The source failed for good.
     #[error(transparent)]
     Source(#[from] SourceError),
     /// The blackboard failed in a way that retrying does not fix.
     #[error(transparent)]
     Blackboard(#[from] blackboard::Error),
-    /// Options that cannot work.
-    #[error("{0}")]
-    Options(String),
 }
 
 /// Consecutive failed grabs after which a device is given up.

@@ -17,7 +17,7 @@ struct Args {
     #[command(flatten)]
     common: AgentArgs,
     /// ggml Whisper model (default: tiny.en in the project cache).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     model: Option<std::path::PathBuf>,
     /// whisper.cpp threads.
     #[arg(long)]
@@ -28,17 +28,17 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    agent::exit_with("transcriber", run(Args::parse()), |e| {
+    agent::exit_with("transcriber", run(&Args::parse()), |e| {
         tracing::error!("{e:#}");
         1
     })
 }
 
-fn run(args: Args) -> anyhow::Result<()> {
+fn run(args: &Args) -> anyhow::Result<()> {
     let program = agent::start("transcriber", &args.common)?;
     let mut config = TranscriberConfig::default();
-    if let Some(m) = args.model {
-        config.model = m;
+    if let Some(m) = &args.model {
+        config.model = m.clone();
     }
     if let Some(t) = args.threads {
         config.threads = t;
