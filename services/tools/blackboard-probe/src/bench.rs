@@ -109,45 +109,50 @@ pub fn wake_floor(a: &WakeFloorArgs) -> anyhow::Result<()> {
 
 /// Writes the benchmark's payloads.
 pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
-    let options = WriteOptions {
-        validity: Some(1.0),
-        priority: 1.0,
-    };
     let start = Instant::now();
     match a.kind {
-        Kind::Features => {
-            let mut w = space.payload_writer::<Features>(&a.key)?;
-            for i in 0..a.count {
-                w.write_with(384, options, |h, v| {
-                    *h = FeatureHeader::new(384, i, clock::now_ns(), "bench");
-                    if a.fill {
-                        v.fill(i as f32);
-                    } else {
-                        v[0] = i as f32;
-                    }
-                })?;
-                std::thread::sleep(Duration::from_micros(a.pause_us));
-            }
-        }
-        Kind::Frame => {
-            let mut w = space.payload_writer::<Frame>(&a.key)?;
-            for i in 0..a.count {
-                w.write_with(640 * 480 * 3, options, |h, px| {
-                    *h = FrameHeader::rgb(640, 480, i, clock::now_ns());
-                    if a.fill {
-                        px.fill(i as u8);
-                    } else {
-                        px[0] = i as u8;
-                    }
-                })?;
-                std::thread::sleep(Duration::from_micros(a.pause_us));
-            }
-        }
+        Kind::Features => write_kind::<Features>(space, a, 384, |i| {
+            (
+                FeatureHeader::new(384, i, clock::now_ns(), "bench"),
+                i as f32,
+            )
+        })?,
+        Kind::Frame => write_kind::<Frame>(space, a, 640 * 480 * 3, |i| {
+            (FrameHeader::rgb(640, 480, i, clock::now_ns()), i as u8)
+        })?,
     }
     println!(
         "{}",
         json!({"written": a.count, "seconds": start.elapsed().as_secs_f64()})
     );
+    Ok(())
+}
+
+/// Writes `a.count` samples of `len` elements; `sample(i)` gives the i-th one's header and the value of its
+/// elements (every element with `--fill`, else only the first: the cost of the write, not of the filling).
+fn write_kind<P: PayloadType>(
+    space: &Space,
+    a: &WriteArgs,
+    len: usize,
+    sample: impl Fn(u64) -> (P::Header, P::Elem),
+) -> anyhow::Result<()> {
+    let options = WriteOptions {
+        validity: Some(1.0),
+        priority: 1.0,
+    };
+    let mut w = space.payload_writer::<P>(&a.key)?;
+    for i in 0..a.count {
+        w.write_with(len, options, |h, v| {
+            let (header, value) = sample(i);
+            *h = header;
+            if a.fill {
+                v.fill(value);
+            } else {
+                v[0] = value;
+            }
+        })?;
+        std::thread::sleep(Duration::from_micros(a.pause_us));
+    }
     Ok(())
 }
 
