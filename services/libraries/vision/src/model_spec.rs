@@ -260,23 +260,8 @@ impl ModelSpec {
     /// DINOv2 ViT-S/14 backbone (384-d CLS after the final LayerNorm; `tokens` [B,257,384] for patch features).
     pub fn dinov2_s14() -> Self {
         ModelSpec {
-            name: "dinov2-s14".to_owned(),
-            path: PathBuf::from("dinov2-s14.onnx"),
-            input: default_input(),
-            input_size: 224,
-            resize: ResizePolicy::ShortSideCrop,
-            short_side: None,
-            filter: ResizeFilter::Bilinear,
-            scale: default_scale(),
-            mean: IMAGENET_MEAN,
-            std: IMAGENET_STD,
-            output: "cls".to_owned(),
             tokens_output: Some("tokens".to_owned()),
-            feature: FeatureSelect::Cls,
-            dim: 384,
-            execution: Execution::Auto,
-            auto: default_auto(),
-            int8_path: Some(PathBuf::from("dinov2-s14-int8.onnx")),
+            ..Self::at_224("dinov2-s14", (IMAGENET_MEAN, IMAGENET_STD), "cls", 384)
         }
     }
 
@@ -284,62 +269,62 @@ impl ModelSpec {
     /// same inputs, outputs and preprocessing as [`Self::dinov2_s14`], about 2.5× faster on CPU, cosine ≥ 0.98 to
     /// the fp32 features (checked when the file is made).
     pub fn dinov2_s14_int8() -> Self {
-        ModelSpec {
-            name: "dinov2-s14-int8".to_owned(),
-            execution: Execution::CpuInt8,
-            ..Self::dinov2_s14()
-        }
+        Self::dinov2_s14().run_by("int8", Execution::CpuInt8)
     }
 
     /// The DINOv2 ViT-S/14 file of [`Self::dinov2_s14`] run by OpenVINO in bfloat16 ([`Execution::OpenvinoBf16`]).
     pub fn dinov2_s14_bf16() -> Self {
-        ModelSpec {
-            name: "dinov2-s14-bf16".to_owned(),
-            execution: Execution::OpenvinoBf16,
-            ..Self::dinov2_s14()
-        }
+        Self::dinov2_s14().run_by("bf16", Execution::OpenvinoBf16)
     }
 
     /// EfficientNet-Lite0 (1280-d global average pool after the head); normalised `(x/255 - 0.5) / 0.5`.
     pub fn efficientnet_lite0() -> Self {
-        ModelSpec {
-            name: "efficientnet-lite0".to_owned(),
-            path: PathBuf::from("efficientnet-lite0.onnx"),
-            input: default_input(),
-            input_size: 224,
-            resize: ResizePolicy::ShortSideCrop,
-            short_side: None,
-            filter: ResizeFilter::Bilinear,
-            scale: default_scale(),
-            mean: [0.5; 3],
-            std: [0.5; 3],
-            output: "features".to_owned(),
-            tokens_output: None,
-            feature: FeatureSelect::Cls,
-            dim: 1280,
-            execution: Execution::Auto,
-            auto: default_auto(),
-            int8_path: Some(PathBuf::from("efficientnet-lite0-int8.onnx")),
-        }
+        Self::at_224("efficientnet-lite0", ([0.5; 3], [0.5; 3]), "features", 1280)
     }
 
     /// EfficientNet-Lite0 with int8 weights and activations (static quantisation, calibrated on the sample photos by
     /// `scripts/fetch-models`): same inputs, outputs and preprocessing as [`Self::efficientnet_lite0`], cosine ≥
     /// 0.95 to the fp32 features (checked when the file is made).
     pub fn efficientnet_lite0_int8() -> Self {
-        ModelSpec {
-            name: "efficientnet-lite0-int8".to_owned(),
-            execution: Execution::CpuInt8,
-            ..Self::efficientnet_lite0()
-        }
+        Self::efficientnet_lite0().run_by("int8", Execution::CpuInt8)
     }
 
     /// The EfficientNet-Lite0 file of [`Self::efficientnet_lite0`] run by OpenVINO in bfloat16.
     pub fn efficientnet_lite0_bf16() -> Self {
+        Self::efficientnet_lite0().run_by("bf16", Execution::OpenvinoBf16)
+    }
+
+    /// What the shipped backbones share: files `NAME.onnx` and `NAME-int8.onnx` in the models folder, 224×224
+    /// RGB input (short side scaled, centre-cropped, bilinear) normalised by `(mean, std)`, the feature `dim`
+    /// floats of `output`, no token output, run by the best engine the machine has.
+    fn at_224(name: &str, (mean, std): ([f32; 3], [f32; 3]), output: &str, dim: usize) -> Self {
         ModelSpec {
-            name: "efficientnet-lite0-bf16".to_owned(),
-            execution: Execution::OpenvinoBf16,
-            ..Self::efficientnet_lite0()
+            name: name.to_owned(),
+            path: PathBuf::from(format!("{name}.onnx")),
+            input: default_input(),
+            input_size: 224,
+            resize: ResizePolicy::ShortSideCrop,
+            short_side: None,
+            filter: ResizeFilter::Bilinear,
+            scale: default_scale(),
+            mean,
+            std,
+            output: output.to_owned(),
+            tokens_output: None,
+            feature: FeatureSelect::Cls,
+            dim,
+            execution: Execution::Auto,
+            auto: default_auto(),
+            int8_path: Some(PathBuf::from(format!("{name}-int8.onnx"))),
+        }
+    }
+
+    /// The same files, named `NAME-suffix` and run by `execution`.
+    fn run_by(self, suffix: &str, execution: Execution) -> Self {
+        ModelSpec {
+            name: format!("{}-{suffix}", self.name),
+            execution,
+            ..self
         }
     }
 

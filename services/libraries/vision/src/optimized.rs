@@ -83,14 +83,9 @@ fn file_identity(path: &Path) -> Option<(PathBuf, u64, u128)> {
 
 /// The first `flags` line of /proc/cpuinfo (empty where there is none): what the layout rewrites depend on.
 fn cpu_flags() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|text| {
-            text.lines()
-                .find(|l| l.starts_with("flags"))
-                .map(str::to_owned)
-        })
-        .unwrap_or_default()
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let flags = cpuinfo.lines().find(|l| l.starts_with("flags"));
+    flags.unwrap_or_default().to_owned()
 }
 
 #[cfg(test)]

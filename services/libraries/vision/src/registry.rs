@@ -166,14 +166,15 @@ mod tests {
                 filter = "bicubic"
                 dim = 384
 
+                # A built-in model replaced: another file, another engine.
                 [[model]]
                 name = "efficientnet-lite0"
                 path = "elsewhere.onnx"
-                mean = [0.5, 0.5, 0.5]
-                std = [0.5, 0.5, 0.5]
+                execution = "openvino-bf16"
                 output = "features"
                 dim = 1280
-                execution = "openvino-bf16"
+                mean = [0.5, 0.5, 0.5]
+                std = [0.5, 0.5, 0.5]
                 "#,
             )
             .unwrap();
