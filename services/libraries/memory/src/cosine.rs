@@ -302,15 +302,7 @@ impl AssociationMemory for CosineMemory {
         MemoryKind::Default
     }
 
-    fn dim(&self) -> usize {
-        self.set.dim()
-    }
-
     fn teach(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError> {
-        self.add(name, feature)
-    }
-
-    fn correct(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError> {
         self.add(name, feature)
     }
 

@@ -132,11 +132,16 @@ pub trait AssociationMemory: Send + Sync {
     /// Which mechanism this is.
     fn kind(&self) -> MemoryKind;
     /// Floats per feature.
-    fn dim(&self) -> usize;
+    fn dim(&self) -> usize {
+        self.associations().dim()
+    }
     /// Associates `name` with `feature` ("This is a cup.").
     fn teach(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError>;
-    /// Associates `name` with `feature` after a wrong answer ("No, this is a bottle.").
-    fn correct(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError>;
+    /// Associates `name` with `feature` after a wrong answer ("No, this is a bottle."); unless a memory says
+    /// otherwise, exactly as it would be taught.
+    fn correct(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError> {
+        self.teach(name, feature)
+    }
     /// The name for `feature`, or no idea.
     fn ask(&self, feature: &[f32]) -> Result<Answer, MemoryError>;
     /// Removes every key of `name`; returns how many keys went (0 for an unknown name).

@@ -84,16 +84,8 @@ impl AssociationMemory for PaperMemory {
         MemoryKind::Paper
     }
 
-    fn dim(&self) -> usize {
-        self.set.dim()
-    }
-
     fn teach(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError> {
         self.set.push(name, feature).map(|_| ())
-    }
-
-    fn correct(&mut self, name: &str, feature: &[f32]) -> Result<(), MemoryError> {
-        self.teach(name, feature)
     }
 
     fn ask(&self, feature: &[f32]) -> Result<Answer, MemoryError> {

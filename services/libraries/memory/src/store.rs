@@ -296,32 +296,25 @@ fn write_file(path: &Path, set: &Associations) -> io::Result<()> {
         out.put(&(name.len() as u32).to_le_bytes())?;
         out.put(name.as_bytes())?;
     }
-    put_u32s(&mut out, set.labels())?;
-    put_f32s(&mut out, set.keys())?;
+    put_le(&mut out, set.labels())?;
+    put_le(&mut out, set.keys())?;
     let crc = out.crc.clone().finalize();
     out.inner.write_all(&crc.to_le_bytes())?;
     let file = out.inner.into_inner().map_err(|e| e.into_error())?;
     file.sync_all()
 }
 
-/// Writes the values as little-endian bytes: directly from memory on little-endian machines, else in blocks.
-fn put_u32s<W: Write>(out: &mut Checksummed<W>, values: &[u32]) -> io::Result<()> {
+/// Writes the numbers (`u32`, `f32`: one primitive each, so its bytes reversed are its other byte order) as
+/// little-endian bytes: directly from memory on little-endian machines, else in blocks.
+fn put_le<W: Write, T: bytemuck::Pod>(out: &mut Checksummed<W>, values: &[T]) -> io::Result<()> {
     if cfg!(target_endian = "little") {
         return out.put(bytemuck::cast_slice(values));
     }
     for chunk in values.chunks(1 << 14) {
-        let block: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
-        out.put(&block)?;
-    }
-    Ok(())
-}
-
-fn put_f32s<W: Write>(out: &mut Checksummed<W>, values: &[f32]) -> io::Result<()> {
-    if cfg!(target_endian = "little") {
-        return out.put(bytemuck::cast_slice(values));
-    }
-    for chunk in values.chunks(1 << 14) {
-        let block: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let block: Vec<u8> = chunk
+            .iter()
+            .flat_map(|v| bytemuck::bytes_of(v).iter().rev().copied())
+            .collect();
         out.put(&block)?;
     }
     Ok(())
