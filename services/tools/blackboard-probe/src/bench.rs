@@ -18,15 +18,22 @@ pub enum Kind {
     Frame,
 }
 
-/// `bench-write` options.
+/// What the writer writes and the reader awaits: the same options on both sides.
 #[derive(Args, Debug)]
-pub struct WriteArgs {
+pub struct Stream {
     #[arg(long, value_enum)]
     kind: Kind,
     #[arg(long, default_value = "bench")]
     key: String,
     #[arg(long, default_value_t = 10_000)]
     count: u64,
+}
+
+/// `bench-write` options.
+#[derive(Args, Debug)]
+pub struct WriteArgs {
+    #[command(flatten)]
+    stream: Stream,
     #[arg(long, default_value_t = 1000)]
     pause_us: u64,
     /// Fill every byte of each payload (measures the fill, not the transport).
@@ -37,12 +44,8 @@ pub struct WriteArgs {
 /// `bench-read` options.
 #[derive(Args, Debug)]
 pub struct ReadArgs {
-    #[arg(long, value_enum)]
-    kind: Kind,
-    #[arg(long, default_value = "bench")]
-    key: String,
-    #[arg(long, default_value_t = 10_000)]
-    count: u64,
+    #[command(flatten)]
+    stream: Stream,
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 120.0)]
     max_seconds: f64,
@@ -110,7 +113,7 @@ pub fn wake_floor(a: &WakeFloorArgs) -> anyhow::Result<()> {
 /// Writes the benchmark's payloads.
 pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
     let start = Instant::now();
-    match a.kind {
+    match a.stream.kind {
         Kind::Features => write_kind::<Features>(space, a, 384, |i| {
             (
                 FeatureHeader::new(384, i, clock::now_ns(), "bench"),
@@ -123,12 +126,12 @@ pub fn write(space: &Space, a: &WriteArgs) -> anyhow::Result<()> {
     }
     println!(
         "{}",
-        json!({"written": a.count, "seconds": start.elapsed().as_secs_f64()})
+        json!({"written": a.stream.count, "seconds": start.elapsed().as_secs_f64()})
     );
     Ok(())
 }
 
-/// Writes `a.count` samples of `len` elements; `sample(i)` gives the i-th one's header and the value of its
+/// Writes `a.stream.count` samples of `len` elements; `sample(i)` gives the i-th one's header and the value of its
 /// elements (every element with `--fill`, else only the first: the cost of the write, not of the filling).
 fn write_kind<P: PayloadType>(
     space: &Space,
@@ -140,8 +143,8 @@ fn write_kind<P: PayloadType>(
         validity: Some(1.0),
         priority: 1.0,
     };
-    let mut w = space.payload_writer::<P>(&a.key)?;
-    for i in 0..a.count {
+    let mut w = space.payload_writer::<P>(&a.stream.key)?;
+    for i in 0..a.stream.count {
         w.write_with(len, options, |h, v| {
             let (header, value) = sample(i);
             *h = header;
@@ -162,7 +165,7 @@ fn write_kind<P: PayloadType>(
 /// daemon's own stamp on the entry (same clock, CLOCK_MONOTONIC): writer's stamp → accepted by the daemon,
 /// accepted → the reader's wait returned, and woken → sample in hand.
 pub fn read(space: &Space, a: &ReadArgs) -> anyhow::Result<()> {
-    let result = match a.kind {
+    let result = match a.stream.kind {
         Kind::Features => read_kind::<Features>(space, a)?,
         Kind::Frame => read_kind::<Frame>(space, a)?,
     };
@@ -178,10 +181,10 @@ fn read_kind<P: PayloadType>(space: &Space, a: &ReadArgs) -> anyhow::Result<serd
     let mut seen = 0u64;
     let mut missing = 0u64;
     let mut last_seq = 0u64;
-    let mut r = space.payload_reader::<P>(&a.key)?;
+    let mut r = space.payload_reader::<P>(&a.stream.key)?;
     let t = r.trigger()?;
     println!("{}", json!({"ready": true}));
-    while last_seq < a.count && start.elapsed().as_secs_f64() < a.max_seconds {
+    while last_seq < a.stream.count && start.elapsed().as_secs_f64() < a.max_seconds {
         if t.wait(Duration::from_millis(100))? == 0 {
             continue;
         }

@@ -169,7 +169,7 @@ fn normalise(s: &str) -> String {
 }
 
 /// How one step went.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct StepVerdict {
     /// Its index.
     pub step: usize,

@@ -317,6 +317,15 @@ mod tests {
         std::fs::write(path, b"x").unwrap();
     }
 
+    /// A temporary folder holding `files` (paths inside it).
+    fn folder(files: &[&str]) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for f in files {
+            touch(&dir.path().join(f));
+        }
+        dir
+    }
+
     #[test]
     fn angles_come_from_coil_names_only() {
         assert_eq!(angle_of(Path::new("obj1__35.png")), Some(35.0));
@@ -334,8 +343,7 @@ mod tests {
 
     #[test]
     fn class_folders_name_the_first_image() {
-        let dir = tempfile::tempdir().unwrap();
-        for f in [
+        let dir = folder(&[
             "b/020.png",
             "b/000.png",
             "b/010.png",
@@ -346,10 +354,8 @@ mod tests {
             "c/obj1__5.bmp",
             "c/obj1__10.tif",
             "c/obj1__15.webp",
-        ] {
-            touch(&dir.path().join(f));
-        }
-        touch(&dir.path().join("README.md"));
+            "README.md",
+        ]);
         let d = Dataset::open(dir.path(), None, "test").unwrap();
         assert_eq!(d.layout, Layout::Classes);
         let names: Vec<&str> = d.classes.iter().map(|c| c.name.as_str()).collect();
@@ -369,8 +375,7 @@ mod tests {
 
     #[test]
     fn split_folders_name_from_train_or_the_chosen_split() {
-        let dir = tempfile::tempdir().unwrap();
-        for f in [
+        let dir = folder(&[
             "train/cup/2.jpg",
             "train/cup/1.jpg",
             "train/pen/1.jpg",
@@ -379,9 +384,7 @@ mod tests {
             "test/cup/t2.jpg",
             "test/pen/t1.jpg",
             "test/box/t1.jpg",
-        ] {
-            touch(&dir.path().join(f));
-        }
+        ]);
         let d = Dataset::open(dir.path(), None, "test").unwrap();
         assert!(matches!(d.layout, Layout::Splits { .. }));
         let names: Vec<&str> = d.classes.iter().map(|c| c.name.as_str()).collect();
