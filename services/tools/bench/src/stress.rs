@@ -132,6 +132,11 @@ fn report(
     );
     md.push_str(table);
     md.push('\n');
+    // A sweep under a wake-up latency request measures another configuration: its figures stand beside the plain
+    // ones.
+    let wake = sweep.cpu_wake_latency_us.map_or_else(String::new, |us| {
+        format!(" (wake-up latency request {us} µs)")
+    });
     let mut figures = Vec::new();
     if let Some(top) = by_n.iter().max_by_key(|p| p.publishers) {
         let z = &top.zero_copy;
@@ -146,7 +151,10 @@ fn report(
             z.expected,
             if ok { "met" } else { "NOT met" }
         );
-        let name = format!("p99 with {} publishers at {} fps", top.publishers, top.fps);
+        let name = format!(
+            "p99 with {} publishers at {} fps{wake}",
+            top.publishers, top.fps
+        );
         let p99_ok = z.latency.p99_us <= 1000.0;
         figures.push(Figure::with_goal(
             name,
@@ -155,7 +163,7 @@ fn report(
             "≤ 1 ms",
             p99_ok,
         ));
-        let name = format!("frames dropped with {} publishers", top.publishers);
+        let name = format!("frames dropped with {} publishers{wake}", top.publishers);
         figures.push(Figure::with_goal(
             name,
             z.dropped as f64,
@@ -179,7 +187,7 @@ fn report(
             if r <= 1.5 { "met" } else { "NOT met" }
         );
         let name = format!(
-            "p50 at {} bytes / p50 at {} bytes",
+            "p50 at {} bytes / p50 at {} bytes{wake}",
             thousands(big.bytes as i64),
             thousands(small.bytes as i64)
         );

@@ -368,12 +368,17 @@ fn ms_after(text: &str, word: &str) -> Option<f64> {
 
 /// The headline figures: each model's call against its goal, and its frame→features latency.
 fn figures(calls: &[(String, ModelCall)], paths: &[PathRun]) -> Vec<Figure> {
+    // A run with CPU features hidden measures another configuration: its figures stand beside the plain ones.
+    let switch = std::env::var("WHATISTHIS_CPU_FEATURES")
+        .ok()
+        .filter(|v| !v.is_empty())
+        .map_or_else(String::new, |v| format!(" (WHATISTHIS_CPU_FEATURES={v})"));
     let mut figures = Vec::new();
     for (model, call) in calls {
         if let ModelCall::Ran { agent, .. } = call {
             let (ms, goal) = (agent.call.p50_ms, goal_ms(model));
             figures.push(Figure::with_goal(
-                format!("{model} call p50"),
+                format!("{model} call p50{switch}"),
                 ms,
                 "ms",
                 &format!("≤ {goal} ms"),
@@ -383,7 +388,7 @@ fn figures(calls: &[(String, ModelCall)], paths: &[PathRun]) -> Vec<Figure> {
     }
     for p in paths {
         figures.push(Figure::plain(
-            format!("{} frame→features p50", p.model),
+            format!("{} frame→features p50{switch}", p.model),
             p.latency.p50_ms,
             "ms",
         ));
