@@ -34,9 +34,32 @@ pub fn termination_requested() -> bool {
 /// Takes SIGINT and SIGTERM as requests to stop from now on, for a process that asks [`termination_requested`]
 /// in a loop of its own (the supervisor). Otherwise they are taken so from the first wait of this crate, and end
 /// the process at once before it: an agent loading its model is not kept from stopping.
+/// Every other signal keeps the action it had (Ctrl-Z still suspends, SIGUSR1 still ends the process).
 pub fn handle_termination() {
-    // iceoryx2 installs its handlers the first time it is asked; what it would answer now is kept.
+    // iceoryx2 installs its handlers the first time it is asked (what it would answer now is kept), and takes a
+    // dozen signals then; only SIGINT and SIGTERM are requests to stop, so the others get their actions back.
+    let before = actions();
     termination_requested();
+    for (signal, action) in before {
+        if signal != libc::SIGINT && signal != libc::SIGTERM {
+            // SAFETY: `action` is what sigaction(2) reported for this very signal.
+            unsafe { libc::sigaction(signal, &action, std::ptr::null_mut()) };
+        }
+    }
+}
+
+/// The action of every standard signal that has one to change.
+fn actions() -> Vec<(libc::c_int, libc::sigaction)> {
+    (1..libc::SIGRTMIN())
+        .filter(|&signal| signal != libc::SIGKILL && signal != libc::SIGSTOP)
+        .filter_map(|signal| {
+            // SAFETY: sigaction(2) only reads the signal's action into `action`, a plain C struct that may be
+            // zeroed.
+            let mut action: libc::sigaction = unsafe { std::mem::zeroed() };
+            let rc = unsafe { libc::sigaction(signal, std::ptr::null(), &mut action) };
+            (rc == 0).then_some((signal, action))
+        })
+        .collect()
 }
 
 /// Ignores SIGHUP from now on, for a process that must outlive the terminal it was started from (the
@@ -124,5 +147,30 @@ pub(crate) fn sleep(node: &Node<ipc::Service>, duration: Duration) -> Result<()>
             Err(NodeWaitFailure::Interrupt) if Instant::now() < deadline => continue,
             Err(NodeWaitFailure::Interrupt) => return Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn handler(signal: libc::c_int) -> libc::sighandler_t {
+        actions()
+            .into_iter()
+            .find(|(s, _)| *s == signal)
+            .map(|(_, action)| action.sa_sigaction)
+            .unwrap_or(libc::SIG_ERR)
+    }
+
+    #[test]
+    fn only_sigint_and_sigterm_are_taken() {
+        let suspend = handler(libc::SIGTSTP);
+        let user = handler(libc::SIGUSR1);
+        handle_termination();
+        assert_ne!(handler(libc::SIGTERM), libc::SIG_DFL);
+        assert_ne!(handler(libc::SIGINT), libc::SIG_DFL);
+        assert_eq!(handler(libc::SIGTSTP), suspend);
+        assert_eq!(handler(libc::SIGUSR1), user);
+        assert!(!termination_requested());
     }
 }
