@@ -90,7 +90,13 @@ impl Agent {
         &self,
         adjust: impl FnOnce(SpaceBuilder) -> SpaceBuilder,
     ) -> Result<Option<Space>, StartError> {
-        match adjust(Space::builder(&self.name).domain(self.domain.clone())).open() {
+        let opened = adjust(Space::builder(&self.name).domain(self.domain.clone())).open();
+        if opened.is_err() {
+            // The node made for the attempt left iceoryx2's node counter in /dev/shm; no space is there to remove
+            // it when it goes, as a connected one does.
+            crate::ipc::remove_leftovers_if_unused(&self.domain);
+        }
+        match opened {
             Ok(space) => Ok(Some(space)),
             Err(Error::Interrupted) => Ok(None),
             Err(source) => Err(StartError::Connect {
@@ -215,8 +221,7 @@ mod tests {
         let Err(err) = connected else {
             panic!("no daemon serves this domain, yet it connected");
         };
-        // The failed connection made the domain's node counter in /dev/shm; nothing of the test may stay there.
-        crate::ipc::remove_leftovers_if_unused(agent.domain());
+        // A failed connection leaves nothing in /dev/shm.
         let left = std::fs::read_dir("/dev/shm")
             .into_iter()
             .flatten()
