@@ -30,153 +30,149 @@ pub(crate) const HESITATIONS: &[&str] = &[
 ];
 
 /// Discourse openers skipped at the start of a clause ("Okay, so this is a cup").
-const OPENERS: &[&[&str]] = &[
-    &["let", "me", "see"],
-    &["let's", "see"],
-    &["i", "think"],
-    &["i", "guess"],
-    &["i", "believe"],
-    &["i", "mean"],
-    &["you", "know"],
-    &["you", "see"],
-    &["all", "right"],
-    &["can", "you"],
-    &["could", "you"],
-    &["would", "you"],
-    &["will", "you"],
-    &["i", "want", "you", "to"],
-    &["well"],
-    &["so"],
-    &["okay"],
-    &["ok"],
-    &["alright"],
-    &["oh"],
-    &["hey"],
-    &["hi"],
-    &["hello"],
-    &["robot"],
-    &["look"],
-    &["see"],
-    &["now"],
-    &["and"],
-    &["then"],
-    &["please"],
-    &["yeah"],
-    &["yes"],
+const OPENERS: &[&str] = &[
+    "let me see",
+    "let's see",
+    "i think",
+    "i guess",
+    "i believe",
+    "i mean",
+    "you know",
+    "you see",
+    "all right",
+    "can you",
+    "could you",
+    "would you",
+    "will you",
+    "i want you to",
+    "well",
+    "so",
+    "okay",
+    "ok",
+    "alright",
+    "oh",
+    "hey",
+    "hi",
+    "hello",
+    "robot",
+    "look",
+    "see",
+    "now",
+    "and",
+    "then",
+    "please",
+    "yeah",
+    "yes",
 ];
 
 /// Words that say the last answer was wrong when they open a clause ("No, this is a bottle").
 const NEGATION_OPENERS: &[&str] = &["no", "nope", "nah", "wrong", "actually", "incorrect"];
 
 /// Whole clauses that say the last answer was wrong.
-const NEGATION_CLAUSES: &[&[&str]] = &[
-    &["that's", "wrong"],
-    &["that", "is", "wrong"],
-    &["that's", "incorrect"],
-    &["that", "is", "incorrect"],
-    &["that's", "not", "right"],
-    &["that", "is", "not", "right"],
-    &["you're", "wrong"],
-    &["you", "are", "wrong"],
-    &["wrong", "answer"],
-    &["not", "quite"],
+const NEGATION_CLAUSES: &[&str] = &[
+    "that's wrong",
+    "that is wrong",
+    "that's incorrect",
+    "that is incorrect",
+    "that's not right",
+    "that is not right",
+    "you're wrong",
+    "you are wrong",
+    "wrong answer",
+    "not quite",
 ];
 
 /// Questions about the object in view, found anywhere in a clause as consecutive words.
-const ASK_PATTERNS: &[&[&str]] = &[
-    &["what", "is", "this"],
-    &["what's", "this"],
-    &["whats", "this"],
-    &["what", "is", "that"],
-    &["what's", "that"],
-    &["whats", "that"],
-    &["what", "is", "it"],
-    &["what's", "it"],
-    &["whats", "it"],
-    &["what", "are", "these"],
-    &["what", "are", "those"],
-    &["what're", "these"],
-    &["what", "do", "you", "see"],
-    &["what", "can", "you", "see"],
-    &["what", "am", "i", "holding"],
-    &["what", "am", "i", "showing"],
-    &["what", "i'm", "holding"],
-    &["what", "i'm", "showing"],
-    &["what", "do", "i", "have"],
-    &["what", "do", "you", "call", "this"],
-    &["what", "do", "you", "call", "it"],
-    &["what", "would", "you", "call", "this"],
-    &["what", "is", "the", "name", "of", "this"],
-    &["what's", "the", "name", "of", "this"],
-    &["what", "is", "its", "name"],
-    &["what's", "its", "name"],
-    &["what", "thing", "is", "this"],
-    &["what", "object", "is", "this"],
-    &["which", "object", "is", "this"],
-    &["do", "you", "know", "this"],
-    &["do", "you", "recognize", "this"],
-    &["do", "you", "recognise", "this"],
-    &["what", "about", "this"],
-    &["how", "about", "this"],
+const ASK_PATTERNS: &[&str] = &[
+    "what is this",
+    "what's this",
+    "whats this",
+    "what is that",
+    "what's that",
+    "whats that",
+    "what is it",
+    "what's it",
+    "whats it",
+    "what are these",
+    "what are those",
+    "what're these",
+    "what do you see",
+    "what can you see",
+    "what am i holding",
+    "what am i showing",
+    "what i'm holding",
+    "what i'm showing",
+    "what do i have",
+    "what do you call this",
+    "what do you call it",
+    "what would you call this",
+    "what is the name of this",
+    "what's the name of this",
+    "what is its name",
+    "what's its name",
+    "what thing is this",
+    "what object is this",
+    "which object is this",
+    "do you know this",
+    "do you recognize this",
+    "do you recognise this",
+    "what about this",
+    "how about this",
 ];
 
 /// Embedded questions ("do you know what this is"); not counted when the clause itself starts like a teaching
 /// phrase ("it is what it is").
-const EMBEDDED_ASK_PATTERNS: &[&[&str]] = &[
-    &["what", "this", "is"],
-    &["what", "that", "is"],
-    &["what", "it", "is"],
-];
+const EMBEDDED_ASK_PATTERNS: &[&str] = &["what this is", "what that is", "what it is"];
 
 /// Openings that introduce a name ("this is", "it's called", "call it"), longest first where they overlap.
-const TEACH_PREFIXES: &[&[&str]] = &[
-    &["the", "name", "of", "this", "is"],
-    &["you", "can", "call", "it"],
-    &["this", "one", "is"],
-    &["that", "one", "is"],
-    &["this", "thing", "is"],
-    &["this", "object", "is"],
-    &["this", "item", "is"],
-    &["this", "here", "is"],
-    &["the", "object", "is"],
-    &["its", "name", "is"],
-    &["it's", "name", "is"],
-    &["the", "name", "is"],
-    &["we", "call", "it"],
-    &["we", "call", "this"],
-    &["i", "call", "it"],
-    &["i", "call", "this"],
-    &["this", "is"],
-    &["it", "is"],
-    &["that", "is"],
-    &["these", "are"],
-    &["those", "are"],
-    &["they", "are"],
-    &["here", "is"],
-    &["call", "it"],
-    &["call", "this"],
-    &["name", "it"],
-    &["name", "this"],
-    &["this's"],
-    &["it's"],
-    &["its"],
-    &["that's"],
-    &["thats"],
-    &["here's"],
-    &["they're"],
+const TEACH_PREFIXES: &[&str] = &[
+    "the name of this is",
+    "you can call it",
+    "this one is",
+    "that one is",
+    "this thing is",
+    "this object is",
+    "this item is",
+    "this here is",
+    "the object is",
+    "its name is",
+    "it's name is",
+    "the name is",
+    "we call it",
+    "we call this",
+    "i call it",
+    "i call this",
+    "this is",
+    "it is",
+    "that is",
+    "these are",
+    "those are",
+    "they are",
+    "here is",
+    "call it",
+    "call this",
+    "name it",
+    "name this",
+    "this's",
+    "it's",
+    "its",
+    "that's",
+    "thats",
+    "here's",
+    "they're",
 ];
 
 /// Openings that deny a name ("this isn't a cup").
-const NEGATED_PREFIXES: &[&[&str]] = &[
-    &["this", "isn't"],
-    &["it", "isn't"],
-    &["that", "isn't"],
-    &["this", "isnt"],
-    &["it", "isnt"],
-    &["that", "isnt"],
-    &["these", "aren't"],
-    &["they", "aren't"],
-    &["it", "ain't"],
+const NEGATED_PREFIXES: &[&str] = &[
+    "this isn't",
+    "it isn't",
+    "that isn't",
+    "this isnt",
+    "it isnt",
+    "that isnt",
+    "these aren't",
+    "they aren't",
+    "it ain't",
 ];
 
 /// Words between the opening and the name that carry no meaning here ("this is also called a cup").
@@ -196,28 +192,28 @@ const NAME_LEAD_INS: &[&str] = &[
 ];
 
 /// Words that end a clause without being part of the name ("this is a cup, I think" without the comma).
-const NAME_TAILS: &[&[&str]] = &[
-    &["by", "the", "way"],
-    &["i", "think"],
-    &["i", "guess"],
-    &["i", "believe"],
-    &["you", "know"],
-    &["thank", "you"],
-    &["as", "well"],
-    &["please"],
-    &["okay"],
-    &["ok"],
-    &["now"],
-    &["here"],
-    &["there"],
-    &["too"],
-    &["again"],
-    &["then"],
-    &["right"],
-    &["yeah"],
-    &["thanks"],
-    &["alright"],
-    &["robot"],
+const NAME_TAILS: &[&str] = &[
+    "by the way",
+    "i think",
+    "i guess",
+    "i believe",
+    "you know",
+    "thank you",
+    "as well",
+    "please",
+    "okay",
+    "ok",
+    "now",
+    "here",
+    "there",
+    "too",
+    "again",
+    "then",
+    "right",
+    "yeah",
+    "thanks",
+    "alright",
+    "robot",
 ];
 
 /// Articles and possessives: a name after one of these is a noun phrase.
@@ -406,6 +402,32 @@ const NOT_A_NAME_AFTER_ARTICLE: &[&str] = &[
     "miracle", "surprise", "good", "great", "nice", "bad", "pleasure",
 ];
 
+// The tables above write each phrase as its words one space apart; a clause is a slice of words.
+
+/// Whether `words` are exactly the words of `phrase`.
+fn is_phrase(words: &[&str], phrase: &str) -> bool {
+    words.iter().copied().eq(phrase.split(' '))
+}
+
+/// How many words `phrase` has, when `words` start with them.
+fn leading(words: &[&str], phrase: &str) -> Option<usize> {
+    let n = phrase.split(' ').count();
+    (words.len() >= n && is_phrase(&words[..n], phrase)).then_some(n)
+}
+
+/// How many words `phrase` has, when `words` end with them.
+fn trailing(words: &[&str], phrase: &str) -> Option<usize> {
+    let n = phrase.split(' ').count();
+    (words.len() >= n && is_phrase(&words[words.len() - n..], phrase)).then_some(n)
+}
+
+/// Whether the words of `phrase` stand anywhere in `words`, one after another.
+fn contains_phrase(words: &[&str], phrase: &str) -> bool {
+    words
+        .windows(phrase.split(' ').count())
+        .any(|w| is_phrase(w, phrase))
+}
+
 /// Classifies one clause (`words`, lower case, hesitations already removed); `question` says whether its
 /// sentence ended with a question mark. The flag says whether the clause opened with a negation word ("No this
 /// is a bottle" without the comma).
@@ -422,7 +444,7 @@ fn classify_rest(words: &[&str], question: bool, negated: bool) -> Clause {
             Clause::Other
         };
     }
-    if NEGATION_CLAUSES.contains(&words) || words[0] == "not" {
+    if NEGATION_CLAUSES.iter().any(|p| is_phrase(words, p)) || words[0] == "not" {
         return Clause::Negation;
     }
     if let Some(clause) = forget(words) {
@@ -457,8 +479,8 @@ fn strip_openers<'a, 'w>(mut words: &'a [&'w str]) -> (&'a [&'w str], bool) {
                 continue;
             }
         }
-        match OPENERS.iter().find(|o| words.starts_with(o)) {
-            Some(opener) => words = &words[opener.len()..],
+        match OPENERS.iter().find_map(|o| leading(words, o)) {
+            Some(n) => words = &words[n..],
             None => return (words, negated),
         }
     }
@@ -469,15 +491,9 @@ fn forget(words: &[&str]) -> Option<Clause> {
         return None;
     }
     let mut rest = &words[1..];
-    for lead in [
-        &["about"][..],
-        &["the", "name"],
-        &["the", "word"],
-        &["name"],
-        &["word"],
-    ] {
-        if rest.starts_with(lead) {
-            rest = &rest[lead.len()..];
+    for lead in ["about", "the name", "the word", "name", "word"] {
+        if let Some(n) = leading(rest, lead) {
+            rest = &rest[n..];
         }
     }
     let rest = strip_tails(rest);
@@ -495,11 +511,11 @@ fn forget(words: &[&str]) -> Option<Clause> {
 }
 
 fn is_ask(words: &[&str], question: bool) -> bool {
-    let contains = |p: &&[&str]| words.windows(p.len()).any(|w| w == *p);
+    let contains = |p: &&str| contains_phrase(words, p);
     if ASK_PATTERNS.iter().any(contains) {
         return true;
     }
-    let teaches = TEACH_PREFIXES.iter().any(|p| words.starts_with(p));
+    let teaches = TEACH_PREFIXES.iter().any(|p| leading(words, p).is_some());
     if !teaches && EMBEDDED_ASK_PATTERNS.iter().any(contains) {
         return true;
     }
@@ -510,18 +526,18 @@ fn is_ask(words: &[&str], question: bool) -> bool {
     if words == ["this"] || words == ["this", "one"] {
         return true;
     }
-    let yes_no = [&["is", "this"][..], &["is", "that"], &["is", "it"]];
-    yes_no
-        .iter()
-        .any(|p| words.starts_with(p) && words.get(2).is_some_and(|w| DETERMINERS.contains(w)))
+    let yes_no = ["is this", "is that", "is it"];
+    yes_no.iter().any(|p| {
+        leading(words, p).is_some() && words.get(2).is_some_and(|w| DETERMINERS.contains(w))
+    })
 }
 
 fn teach(words: &[&str]) -> Option<Clause> {
-    if NEGATED_PREFIXES.iter().any(|p| words.starts_with(p)) {
+    if NEGATED_PREFIXES.iter().any(|p| leading(words, p).is_some()) {
         return Some(Clause::Negation);
     }
-    let prefix = TEACH_PREFIXES.iter().find(|p| words.starts_with(p))?;
-    let mut rest = &words[prefix.len()..];
+    let prefix = TEACH_PREFIXES.iter().find_map(|p| leading(words, p))?;
+    let mut rest = &words[prefix..];
     if matches!(rest.first(), Some(&("not" | "no" | "never"))) {
         return Some(Clause::Negation);
     }
@@ -556,8 +572,8 @@ fn name_words<'a, 'w>(words: &'a [&'w str]) -> &'a [&'w str] {
 }
 
 fn strip_tails<'a, 'w>(mut words: &'a [&'w str]) -> &'a [&'w str] {
-    while let Some(tail) = NAME_TAILS.iter().find(|t| words.ends_with(t)) {
-        words = &words[..words.len() - tail.len()];
+    while let Some(n) = NAME_TAILS.iter().find_map(|t| trailing(words, t)) {
+        words = &words[..words.len() - n];
     }
     words
 }
