@@ -72,12 +72,18 @@ mod tests {
     #[test]
     fn mouth_alternates_while_speaking_and_rests_otherwise() {
         let mut l = Lips::new();
-        assert_eq!(l.tick(false), Mouth::Neutral);
-        assert_eq!(l.tick(true), Mouth::Open);
-        assert_eq!(l.tick(true), Mouth::Closed);
-        assert_eq!(l.tick(true), Mouth::Open);
-        assert_eq!(l.tick(false), Mouth::Neutral);
-        assert_eq!(l.tick(false), Mouth::Neutral);
+        // (speaking, the mouth that tick shows), one tick after another.
+        let ticks = [
+            (false, Mouth::Neutral),
+            (true, Mouth::Open),
+            (true, Mouth::Closed),
+            (true, Mouth::Open),
+            (false, Mouth::Neutral),
+            (false, Mouth::Neutral),
+        ];
+        for (i, (speaking, mouth)) in ticks.into_iter().enumerate() {
+            assert_eq!(l.tick(speaking), mouth, "tick {i}");
+        }
     }
 
     #[test]
