@@ -167,37 +167,46 @@ struct SupervisorSection {
     bin_dirs: Vec<String>,
 }
 
-#[derive(Debug, Default, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PolicySection {
-    restart: Option<RestartPolicy>,
-    backoff_initial: Option<f64>,
-    backoff_max: Option<f64>,
-    min_uptime: Option<f64>,
-    max_restarts: Option<u32>,
-    window: Option<f64>,
+/// A section of the file with the restart-policy keys that `[defaults]` and every `[[agent]]` take, declared
+/// once so the two cannot drift apart. They follow the section's own keys, the order serde lists them in when
+/// it refuses an unknown one.
+macro_rules! section_with_policy {
+    ($(#[$meta:meta])* struct $name:ident { $($(#[$field_meta:meta])* $field:ident: $ty:ty,)* }) => {
+        $(#[$meta])*
+        struct $name {
+            $($(#[$field_meta])* $field: $ty,)*
+            restart: Option<RestartPolicy>,
+            backoff_initial: Option<f64>,
+            backoff_max: Option<f64>,
+            min_uptime: Option<f64>,
+            max_restarts: Option<u32>,
+            window: Option<f64>,
+        }
+    };
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct AgentSection {
-    name: String,
-    binary: String,
-    #[serde(default)]
-    args: Vec<String>,
-    #[serde(default)]
-    env: BTreeMap<String, String>,
-    daemon: Option<bool>,
-    #[serde(default)]
-    cpus: Vec<i64>,
-    #[serde(default = "yes")]
-    enabled: bool,
-    restart: Option<RestartPolicy>,
-    backoff_initial: Option<f64>,
-    backoff_max: Option<f64>,
-    min_uptime: Option<f64>,
-    max_restarts: Option<u32>,
-    window: Option<f64>,
+section_with_policy! {
+    #[derive(Debug, Default, Clone, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct PolicySection {}
+}
+
+section_with_policy! {
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct AgentSection {
+        name: String,
+        binary: String,
+        #[serde(default)]
+        args: Vec<String>,
+        #[serde(default)]
+        env: BTreeMap<String, String>,
+        daemon: Option<bool>,
+        #[serde(default)]
+        cpus: Vec<i64>,
+        #[serde(default = "yes")]
+        enabled: bool,
+    }
 }
 
 impl AgentSection {
