@@ -4,6 +4,10 @@
 //! does that when a stopped process is continued (Ctrl-Z then `fg`, `kill -STOP`/`-CONT`, a debugger or `strace`
 //! attaching), so taking each one as a request to stop would end an agent, or the daemon, for no reason. Every
 //! wait of this crate asks [`termination_requested`] and waits again when the answer is no.
+//!
+//! It is the one stop signal of every process of the project (agents, daemon, supervisor, tools). A second
+//! handler (the `ctrlc` crate, or `libc::signal`) would replace iceoryx2's, and iceoryx2's waits would then no
+//! longer learn of a stop.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};

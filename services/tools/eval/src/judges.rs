@@ -382,11 +382,10 @@ impl Calibrated {
                         }
                     }
                 }
-                let median = median_of(&mut values)?;
-                let mut dev: Vec<f64> = values.iter().map(|v| (v - median).abs()).collect();
-                let sd = 1.4826 * median_of(&mut dev)?;
+                let centre = stats::median(&values)?;
+                let sd = stats::scaled_mad(&values)?;
                 let tail = -((0.95f64).ln() / names.len() as f64).exp_m1();
-                Some((median + upper_quantile(tail) * sd).tanh() as f32)
+                Some((centre + stats::normal_quantile(1.0 - tail) * sd).tanh() as f32)
             }
             Rule::NearestOther => {
                 for &a in &sample {
@@ -396,57 +395,10 @@ impl Calibrated {
                         .fold(f64::NEG_INFINITY, f64::max);
                     values.push(best);
                 }
-                median_of(&mut values).map(|m| m as f32)
+                stats::median(&values).map(|m| m as f32)
             }
         }
     }
-}
-
-fn median_of(values: &mut [f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    values.sort_by(f64::total_cmp);
-    let mid = values.len() / 2;
-    Some(if values.len() % 2 == 1 {
-        values[mid]
-    } else {
-        (values[mid - 1] + values[mid]) / 2.0
-    })
-}
-
-/// z with P(Z > z) = `tail` for a standard normal Z, by bisection on the complementary error function.
-fn upper_quantile(tail: f64) -> f64 {
-    // erfc by Numerical Recipes' Chebyshev fit (relative error below 1.2e-7).
-    let erfc = |x: f64| {
-        let z = x.abs();
-        let t = 1.0 / (1.0 + 0.5 * z);
-        let poly = -z * z - 1.265_512_23
-            + t * (1.000_023_68
-                + t * (0.374_091_96
-                    + t * (0.096_784_18
-                        + t * (-0.186_288_06
-                            + t * (0.278_868_07
-                                + t * (-1.135_203_98
-                                    + t * (1.488_515_87
-                                        + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-        let r = t * poly.exp();
-        if x >= 0.0 {
-            r
-        } else {
-            2.0 - r
-        }
-    };
-    let (mut lo, mut hi) = (-10.0f64, 10.0f64);
-    for _ in 0..100 {
-        let mid = (lo + hi) / 2.0;
-        if 0.5 * erfc(mid / std::f64::consts::SQRT_2) > tail {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    (lo + hi) / 2.0
 }
 
 impl Judge for Calibrated {
