@@ -75,6 +75,16 @@ pub struct EntryRow {
     pub age_s: Option<f64>,
     /// Seconds of validity left; `None` for no expiry.
     pub validity_left_s: Option<f64>,
+    /// Who writes it and how often (in the page's JSON, fields of the row itself).
+    #[serde(flatten)]
+    pub writes: WritesView,
+    /// The value, shortened; payloads by size.
+    pub value: String,
+}
+
+/// Who writes an entry and how often, as its row in the entries table shows it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct WritesView {
     /// Priority of the last accepted write.
     pub priority: f64,
     /// Agent that wrote it last.
@@ -85,21 +95,27 @@ pub struct EntryRow {
     pub rate_hz: f64,
     /// Accepted writes so far.
     pub seq: u64,
-    /// The value, shortened; payloads by size.
-    pub value: String,
+}
+
+/// The blackboard the page shows.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BoardView {
+    /// Whether the viewer is connected to it (false while it waits for the daemon).
+    pub connected: bool,
+    /// Its domain.
+    pub domain: String,
 }
 
 /// Everything the page shows at one instant.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct PageState {
-    /// Whether the viewer is connected to the blackboard (false while it waits for the daemon).
-    pub connected: bool,
-    /// The domain watched.
-    pub domain: String,
-    /// The name to draw over the picture, while its entry is valid.
-    pub name: Option<String>,
+    /// The blackboard watched (in the page's JSON, fields of the state itself).
+    #[serde(flatten)]
+    pub board: BoardView,
     /// Whether the robot is speaking.
     pub speaking: bool,
+    /// The name to draw over the picture, while its entry is valid.
+    pub name: Option<String>,
     /// The face, while the lips agent keeps it valid.
     pub face: Option<FaceView>,
     /// The last exchange.
@@ -114,10 +130,12 @@ impl PageState {
     /// The state before the blackboard is reached.
     pub fn waiting(domain: &str) -> Self {
         Self {
-            connected: false,
-            domain: domain.to_owned(),
-            name: None,
+            board: BoardView {
+                connected: false,
+                domain: domain.to_owned(),
+            },
             speaking: false,
+            name: None,
             face: None,
             dialogue: None,
             camera: None,
@@ -150,10 +168,12 @@ impl PageState {
         let mut rows: Vec<EntryRow> = entries.iter().map(|s| row(s, now_ns)).collect();
         rows.sort_by(|a, b| a.key.cmp(&b.key));
         Self {
-            connected: true,
-            domain: domain.to_owned(),
-            name,
+            board: BoardView {
+                connected: true,
+                domain: domain.to_owned(),
+            },
             speaking: matches!(value(keys::SPEAKING), Some(Value::Bool(true))),
+            name,
             face,
             dialogue,
             camera,
@@ -164,7 +184,7 @@ impl PageState {
     /// Whether `other` shows the same name, face, dialogue and camera presence: a change there is pushed at
     /// once, while ages and rates in the table are refreshed at a slower pace.
     pub fn same_view(&self, other: &Self) -> bool {
-        self.connected == other.connected
+        self.board.connected == other.board.connected
             && self.name == other.name
             && self.speaking == other.speaking
             && self.face == other.face
@@ -201,11 +221,13 @@ fn row(s: &EntrySlot, now_ns: u64) -> EntryRow {
         valid,
         age_s: h.age(now_ns).map(|a| round(a, 2)),
         validity_left_s: h.validity_left(now_ns).map(|v| round(v, 2)),
-        priority: h.priority,
-        writer: h.writer_name.as_str().to_owned(),
-        writer_pid: h.writer_pid,
-        rate_hz: round(h.rate_hz, 1),
-        seq: h.seq,
+        writes: WritesView {
+            priority: h.priority,
+            writer: h.writer_name.as_str().to_owned(),
+            writer_pid: h.writer_pid,
+            rate_hz: round(h.rate_hz, 1),
+            seq: h.seq,
+        },
         value,
     }
 }
