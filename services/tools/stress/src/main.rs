@@ -42,9 +42,8 @@ enum Command {
     Run(RunArgs),
     /// A zero-copy subscriber process (started by `run`).
     Subscribe {
-        /// Isolation domain.
-        #[arg(long)]
-        domain: Option<String>,
+        #[command(flatten)]
+        agent: blackboard::AgentArgs,
         #[command(flatten)]
         args: subscriber::SubscribeArgs,
     },
@@ -114,9 +113,7 @@ fn main() -> ExitCode {
     blackboard::logging::init("stress");
     let result = match args.command {
         Command::Run(a) => run(a),
-        Command::Subscribe { domain, args } => {
-            open(domain.as_deref()).and_then(|space| subscriber::run(&space, &args))
-        }
+        Command::Subscribe { agent, args } => subscribe(&agent, &args),
         Command::CopyPublish(a) => copying::publish(&a),
         Command::CopySubscribe(a) => copying::subscribe(&a),
     };
@@ -140,13 +137,16 @@ fn interrupted(e: &anyhow::Error) -> bool {
     matches!(e.downcast_ref(), Some(harness::ChildError::Interrupted))
 }
 
-fn open(domain: Option<&str>) -> anyhow::Result<blackboard::Space> {
-    let domain = Domain::resolve(domain)?;
-    blackboard::Space::builder("stress-subscriber")
-        .domain(domain)
-        .wait_for_daemon(Some(Duration::from_secs(20)))
-        .open()
-        .context("cannot connect to the blackboard")
+/// A subscriber process: connects like every agent (a stop while it waits for the daemon is a normal end).
+fn subscribe(
+    agent: &blackboard::AgentArgs,
+    args: &subscriber::SubscribeArgs,
+) -> anyhow::Result<()> {
+    let agent = blackboard::agent::start("stress-subscriber", agent)?;
+    match agent.connect_with(|b| b.wait_for_daemon(Some(Duration::from_secs(20))))? {
+        Some(space) => subscriber::run(&space, args),
+        None => Ok(()),
+    }
 }
 
 /// The points to measure: the base point, or the sweeps.

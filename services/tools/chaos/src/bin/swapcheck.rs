@@ -20,9 +20,8 @@ use supervisor::control::{self, Request, Status};
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Domain of the running system.
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    agent: blackboard::AgentArgs,
     /// `swap NAME=SPEC` or `restart NAME`; run in order.
     #[arg(long = "action", required = true)]
     actions: Vec<String>,
@@ -40,16 +39,9 @@ struct Args {
 /// Accepted writes of one key: (written_ns, writer pid).
 type Writes = Vec<(u64, u32)>;
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    blackboard::logging::init("swapcheck");
-    match run(&args) {
-        Ok(ok) => std::process::exit(if ok { 0 } else { 1 }),
-        Err(e) => {
-            eprintln!("swapcheck: {e:#}");
-            std::process::exit(1);
-        }
-    }
+    blackboard::agent::exit("swapcheck", run(&args))
 }
 
 fn status(domain: &Domain) -> anyhow::Result<Status> {
@@ -124,7 +116,9 @@ fn median_interval(w: &[(u64, u32)], before: u64) -> Option<f64> {
 }
 
 fn run(args: &Args) -> anyhow::Result<bool> {
-    let domain = Domain::resolve(args.domain.as_deref())?;
+    let domain = blackboard::agent::start("swapcheck", &args.agent)?
+        .domain()
+        .clone();
     let actions = args
         .actions
         .iter()
