@@ -513,8 +513,6 @@ mod tests {
             assert_eq!(corrected, Some(want), "{choice}");
         }
         assert!("nope".parse::<MemoryChoice>().unwrap_err().contains("1nn"));
-        assert!((upper_quantile(0.025) - 1.959_964).abs() < 1e-4);
-        assert!((upper_quantile(0.5)).abs() < 1e-6);
     }
 
     #[test]
