@@ -1,17 +1,8 @@
 //! One line naming the machine a benchmark ran on, and its short form for the summary table.
 
-/// The CPU features the model engines are chosen by (vision::engine), in the order /proc/cpuinfo lists them.
-const SELECTION_FEATURES: &[&str] = &[
-    "avx2",
-    "fma",
-    "avx512f",
-    "avx512_bf16",
-    "avx512_vnni",
-    "avx_vnni",
-    "amx_tile",
-    "amx_bf16",
-    "amx_int8",
-];
+// The features the model engines are chosen by are vision's own list, so the line names exactly what the
+// selection saw.
+use vision::engine::{CPU_FEATURES_ENV, SELECTION_FEATURES};
 
 /// CPU model, the CPU features the model engines are chosen by, cores, memory, kernel and the load now; and the
 /// `WHATISTHIS_CPU_FEATURES` switch when it is set, since it changes which engine a model runs on.
@@ -51,12 +42,12 @@ pub fn describe() -> String {
         features.join(" "),
         crate::repo::load_average()
     );
-    if let Some(limit) = std::env::var("WHATISTHIS_CPU_FEATURES")
+    if let Some(limit) = std::env::var(CPU_FEATURES_ENV)
         .ok()
         .filter(|v| !v.is_empty())
     {
         line.push_str(&format!(
-            "; engine selection limited to WHATISTHIS_CPU_FEATURES={limit}"
+            "; engine selection limited to {CPU_FEATURES_ENV}={limit}"
         ));
     }
     line

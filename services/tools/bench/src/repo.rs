@@ -160,10 +160,14 @@ mod tests {
 
     #[test]
     fn dates_across_leap_days_and_year_ends() {
-        assert_eq!(utc_minute(0), "1970-01-01 00:00 UTC");
-        assert_eq!(utc_minute(951_782_400), "2000-02-29 00:00 UTC");
-        assert_eq!(utc_minute(1_709_251_199), "2024-02-29 23:59 UTC");
-        assert_eq!(utc_minute(1_735_689_600), "2025-01-01 00:00 UTC");
+        for (secs, date) in [
+            (0, "1970-01-01 00:00 UTC"),
+            (951_782_400, "2000-02-29 00:00 UTC"),
+            (1_709_251_199, "2024-02-29 23:59 UTC"),
+            (1_735_689_600, "2025-01-01 00:00 UTC"),
+        ] {
+            assert_eq!(utc_minute(secs), date, "{secs} s since 1970");
+        }
     }
 
     #[test]

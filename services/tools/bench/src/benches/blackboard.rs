@@ -94,14 +94,12 @@ struct Set {
 /// Runs the benchmark with its own command-line options.
 pub fn run(args: &[String]) -> anyhow::Result<Run> {
     let a = Args::try_parse_from(super::argv("bench blackboard", args))?;
-    let root = crate::repo::root()?;
     let mut run = Run::begin(
         "blackboard",
         "Blackboard latency",
         crate::repo::command_line("blackboard", args),
     );
-    crate::repo::build_release(&root, &["--bin", "blackboardd", "--bin", "bbprobe"])?;
-    crate::repo::need_binaries(&harness::bin_dir(), &["blackboardd", "bbprobe"])?;
+    super::system::build_release(&["blackboardd", "bbprobe"])?;
     let logs = crate::repo::tempdir("bench-blackboard")?;
     let td = TestDomain::new("benchbb");
 
@@ -297,39 +295,19 @@ fn pin_to_cpu0() -> std::io::Result<()> {
     }
 }
 
+/// The goals of the write→trigger latency, µs: the median and the 99th percentile.
+const P50_GOAL_US: f64 = 50.0;
+const P99_GOAL_US: f64 = 100.0;
+
 /// The headline figures: the unassisted daemon against its targets, the idle subscriber, and with the wake-up
 /// latency request where it ran.
 fn figures(base: &Set, idle: &Idle, qos: Option<&Set>) -> Vec<Figure> {
     let ratio = ratio(base);
     let mut figures = vec![
-        Figure::with_goal(
-            "features p50",
-            base.feat.p50_us,
-            "µs",
-            "≤ 50 µs",
-            base.feat.p50_us <= 50.0,
-        ),
-        Figure::with_goal(
-            "features p99",
-            base.feat.p99_us,
-            "µs",
-            "≤ 100 µs",
-            base.feat.p99_us <= 100.0,
-        ),
-        Figure::with_goal(
-            "frame p50",
-            base.frame.p50_us,
-            "µs",
-            "≤ 50 µs",
-            base.frame.p50_us <= 50.0,
-        ),
-        Figure::with_goal(
-            "frame p99",
-            base.frame.p99_us,
-            "µs",
-            "≤ 100 µs",
-            base.frame.p99_us <= 100.0,
-        ),
+        latency_figure("features p50", base.feat.p50_us, P50_GOAL_US),
+        latency_figure("features p99", base.feat.p99_us, P99_GOAL_US),
+        latency_figure("frame p50", base.frame.p50_us, P50_GOAL_US),
+        latency_figure("frame p99", base.frame.p99_us, P99_GOAL_US),
         Figure::with_goal(
             "frame p50 / features p50",
             ratio,
@@ -346,22 +324,30 @@ fn figures(base: &Set, idle: &Idle, qos: Option<&Set>) -> Vec<Figure> {
         Figure::plain("idle subscriber CPU", idle.cpu_percent, "%"),
     ];
     if let Some(q) = qos {
-        figures.push(Figure::with_goal(
-            "features p50, daemon with --cpu-wake-latency-us 0",
+        let with_qos = "daemon with --cpu-wake-latency-us 0";
+        figures.push(latency_figure(
+            &format!("features p50, {with_qos}"),
             q.feat.p50_us,
-            "µs",
-            "≤ 50 µs",
-            q.feat.p50_us <= 50.0,
+            P50_GOAL_US,
         ));
-        figures.push(Figure::with_goal(
-            "features p99, daemon with --cpu-wake-latency-us 0",
+        figures.push(latency_figure(
+            &format!("features p99, {with_qos}"),
             q.feat.p99_us,
-            "µs",
-            "≤ 100 µs",
-            q.feat.p99_us <= 100.0,
+            P99_GOAL_US,
         ));
     }
     figures
+}
+
+/// A latency of `value_us` µs against its goal of at most `goal_us` µs.
+fn latency_figure(name: &str, value_us: f64, goal_us: f64) -> Figure {
+    Figure::with_goal(
+        name,
+        value_us,
+        "µs",
+        &format!("≤ {goal_us} µs"),
+        value_us <= goal_us,
+    )
 }
 
 fn ratio(s: &Set) -> f64 {

@@ -117,24 +117,8 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
         "Perception model call and frame→features path",
         crate::repo::command_line("perception", args),
     );
-    crate::repo::build_release(
-        &root,
-        &[
-            "--bin",
-            "blackboardd",
-            "--bin",
-            "camera",
-            "--bin",
-            "perception",
-            "--bin",
-            "perception-latency",
-        ],
-    )?;
+    super::system::build_release(&["blackboardd", "camera", "perception", "perception-latency"])?;
     let bins = harness::bin_dir();
-    crate::repo::need_binaries(
-        &bins,
-        &["blackboardd", "camera", "perception", "perception-latency"],
-    )?;
     let logs = crate::repo::tempdir("bench-perception")?;
     let load_start = crate::repo::load_average();
     let reference = Reference {
