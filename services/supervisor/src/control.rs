@@ -40,8 +40,7 @@ pub struct Response {
     pub ok: bool,
     /// What happened, in words.
     pub message: String,
-    /// The state afterwards.
-    #[serde(default)]
+    /// The state afterwards (serde reads a missing `Option` as `None`).
     pub status: Option<Status>,
     /// After `down`: files of the domain still in /dev/shm (should be none).
     #[serde(default)]
@@ -104,8 +103,8 @@ pub struct AgentStatus {
     pub command: String,
     /// Its log file.
     pub log: String,
-    /// The address the running process serves on, as it announced it (the viewer's URL).
-    #[serde(default)]
+    /// The address the running process serves on, as it announced it (the viewer's URL); an answer without
+    /// the key reads as `None`.
     pub address: Option<String>,
 }
 
@@ -186,5 +185,16 @@ mod tests {
         );
         assert_eq!(serde_json::from_str::<Request>(&s).unwrap(), r);
         assert!(serde_json::from_str::<Request>(r#"{"cmd":"dance"}"#).is_err());
+    }
+
+    #[test]
+    fn an_answer_without_the_optional_keys_reads_as_none_or_empty() {
+        let r: Response = serde_json::from_str(r#"{"ok":false,"message":"no"}"#).unwrap();
+        assert!(r.status.is_none());
+        assert!(r.left_in_shm.is_empty());
+        let agent = r#"{"name":"camera","state":"running","pid":7,"uptime_s":1.0,"restarts":0,"last_exit":null,
+            "next_start_in_s":null,"connected":true,"daemon":false,"command":"camera","log":"camera.log"}"#;
+        let a: AgentStatus = serde_json::from_str(agent).unwrap();
+        assert_eq!(a.address, None);
     }
 }

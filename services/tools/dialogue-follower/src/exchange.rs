@@ -14,6 +14,14 @@ pub struct Exchange {
     pub heard: String,
     /// What the robot replied ("" when the utterance was not a command).
     pub replied: String,
+    /// When its steps happened; flattened, so each time is a key of the exchange's own JSON.
+    #[serde(flatten)]
+    pub at: Times,
+}
+
+/// When the steps of one exchange happened.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Times {
     /// When the utterance's speech ended, if the listener's entry was seen.
     pub speech_end_ns: Option<u64>,
     /// When its transcript was written.
@@ -27,17 +35,17 @@ pub struct Exchange {
 impl Exchange {
     /// From the end of speech to its transcript, ms.
     pub fn transcribe_ms(&self) -> Option<f64> {
-        Some(ms(self.text_ns?, self.speech_end_ns?))
+        Some(ms(self.at.text_ns?, self.at.speech_end_ns?))
     }
 
     /// From the end of speech to the start of the spoken answer, ms.
     pub fn answer_ms(&self) -> Option<f64> {
-        Some(ms(self.speaking_ns?, self.speech_end_ns?))
+        Some(ms(self.at.speaking_ns?, self.at.speech_end_ns?))
     }
 
     /// From the transcript to the decided reply, ms (the controller's share).
     pub fn decide_ms(&self) -> Option<f64> {
-        Some(ms(self.decided_ns, self.text_ns?))
+        Some(ms(self.at.decided_ns, self.at.text_ns?))
     }
 }
 
@@ -99,10 +107,12 @@ impl Follower {
         let exchange = Exchange {
             heard: heard.to_owned(),
             replied: replied.to_owned(),
-            speech_end_ns,
-            text_ns,
-            decided_ns: written_ns,
-            speaking_ns: None,
+            at: Times {
+                speech_end_ns,
+                text_ns,
+                decided_ns: written_ns,
+                speaking_ns: None,
+            },
         };
         if replied.is_empty() {
             done.push(exchange);
@@ -118,11 +128,11 @@ impl Follower {
             return None;
         }
         let mut exchange = self.pending.take()?;
-        if written_ns < exchange.decided_ns {
+        if written_ns < exchange.at.decided_ns {
             self.pending = Some(exchange);
             return None;
         }
-        exchange.speaking_ns = Some(written_ns);
+        exchange.at.speaking_ns = Some(written_ns);
         Some(exchange)
     }
 
@@ -132,7 +142,7 @@ impl Follower {
         let late = self
             .pending
             .as_ref()
-            .is_some_and(|p| now_ns.saturating_sub(p.decided_ns) > patience_ns);
+            .is_some_and(|p| now_ns.saturating_sub(p.at.decided_ns) > patience_ns);
         if late {
             self.pending.take()
         } else {
@@ -173,7 +183,7 @@ mod tests {
         let done = f.dialogue(7 * MS, "hello\t");
         assert_eq!(done.len(), 1);
         assert_eq!(done[0].replied, "");
-        assert_eq!(done[0].speech_end_ns, Some(5 * MS));
+        assert_eq!(done[0].at.speech_end_ns, Some(5 * MS));
     }
 
     #[test]
@@ -185,7 +195,7 @@ mod tests {
         f.utterance(30 * MS, 40 * MS);
         f.dialogue(50 * MS, "What is this?\tO.K.");
         let e = f.speaking(60 * MS, true).expect("completed");
-        assert_eq!(e.speech_end_ns, Some(10 * MS));
+        assert_eq!(e.at.speech_end_ns, Some(10 * MS));
     }
 
     #[test]
@@ -194,11 +204,24 @@ mod tests {
         f.dialogue(100, "a\tO.K.");
         assert_eq!(f.overdue(150, 100), None);
         let late = f.overdue(300, 100).expect("overdue");
-        assert_eq!(late.speaking_ns, None);
+        assert_eq!(late.at.speaking_ns, None);
         f.dialogue(400, "b\tO.K.");
         let done = f.dialogue(500, "c\t");
         assert_eq!(done.len(), 2);
         assert_eq!(done[0].heard, "b");
         assert_eq!(done[1].heard, "c");
+    }
+
+    #[test]
+    fn an_exchange_is_one_flat_json_object() {
+        let mut f = Follower::new();
+        f.utterance(0, 5);
+        f.transcript(6, "hello");
+        let done = f.dialogue(7, "hello\t");
+        let json = serde_json::to_string(&done[0]).expect("serialisable");
+        assert_eq!(
+            json,
+            r#"{"heard":"hello","replied":"","speech_end_ns":5,"text_ns":6,"decided_ns":7,"speaking_ns":null}"#
+        );
     }
 }

@@ -14,6 +14,6 @@ pub mod exchange;
 pub mod scenario;
 pub mod stats;
 
-pub use exchange::{Exchange, Follower};
+pub use exchange::{Exchange, Follower, Times};
 pub use scenario::{Judgement, Scenario, StepVerdict};
 pub use stats::Summary;

@@ -144,7 +144,7 @@ impl<'s> Watch<'s> {
 }
 
 fn line(e: &Exchange, started_ns: u64) -> String {
-    let at = e.decided_ns.saturating_sub(started_ns) as f64 / 1e9;
+    let at = e.at.decided_ns.saturating_sub(started_ns) as f64 / 1e9;
     let replied = if e.replied.is_empty() {
         "(not a command: no reply)".to_owned()
     } else {

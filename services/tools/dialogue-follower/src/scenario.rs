@@ -199,6 +199,7 @@ pub struct Judgement {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::exchange::Times;
 
     fn step(say: &str, expect: &[&str]) -> Step {
         Step {
@@ -215,10 +216,12 @@ mod tests {
         Exchange {
             heard: heard.into(),
             replied: replied.into(),
-            speech_end_ns: None,
-            text_ns: None,
-            decided_ns: 0,
-            speaking_ns: None,
+            at: Times {
+                speech_end_ns: None,
+                text_ns: None,
+                decided_ns: 0,
+                speaking_ns: None,
+            },
         }
     }
 

@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use serde::Serialize;
 
 /// How the folder is organised.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -53,6 +54,16 @@ pub struct Class {
     pub ask: Vec<PathBuf>,
 }
 
+/// What a folder holds that takes no part in the evaluation; the report names it, so that nothing is left out
+/// unseen.
+#[derive(Debug, Clone, Serialize)]
+pub struct LeftOut {
+    /// Classes that have asked images but nothing to name them from (their images are left out).
+    pub classes_without_enrolment: Vec<String>,
+    /// Files in class folders that are not images by their ending.
+    pub ignored_files: usize,
+}
+
 /// The images of one evaluation, before any is read.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -62,10 +73,8 @@ pub struct Dataset {
     pub layout: Layout,
     /// Classes that have a candidate for naming, sorted by name.
     pub classes: Vec<Class>,
-    /// Classes that have asked images but nothing to name them from (their images are left out).
-    pub classes_without_enrolment: Vec<String>,
-    /// Files in class folders that are not images by their ending (left out).
-    pub ignored_files: usize,
+    /// What the folder holds that takes no part.
+    pub left_out: LeftOut,
 }
 
 impl Dataset {
@@ -198,8 +207,10 @@ impl Dataset {
             root: root.to_owned(),
             layout,
             classes,
-            classes_without_enrolment,
-            ignored_files,
+            left_out: LeftOut {
+                classes_without_enrolment,
+                ignored_files,
+            },
         })
     }
 
@@ -369,7 +380,7 @@ mod tests {
             4,
             "ppm, bmp, tif and webp are images too"
         );
-        assert_eq!(d.ignored_files, 1);
+        assert_eq!(d.left_out.ignored_files, 1);
         assert!(Dataset::open(dir.path(), Some("train"), "test").is_err());
     }
 
@@ -391,10 +402,10 @@ mod tests {
         assert_eq!(names, ["cup", "pen"]);
         assert!(d.classes[0].enrol[0].ends_with("train/cup/1.jpg"));
         assert_eq!(d.classes[0].ask.len(), 2);
-        assert_eq!(d.classes_without_enrolment, ["box"]);
+        assert_eq!(d.left_out.classes_without_enrolment, ["box"]);
         let d = Dataset::open(dir.path(), Some("iconic"), "test").unwrap();
         assert_eq!(d.classes.len(), 1);
-        assert_eq!(d.classes_without_enrolment, ["box", "pen"]);
+        assert_eq!(d.left_out.classes_without_enrolment, ["box", "pen"]);
         let err = Dataset::open(dir.path(), Some("nope"), "test").unwrap_err();
         assert!(err.to_string().contains("iconic, test, train"), "{err}");
         assert!(Dataset::open(dir.path(), Some("test"), "test").is_err());

@@ -159,15 +159,19 @@ pub fn markdown(evaluation: &Evaluation, memories: &[MemoryChoice], plots: &[Run
     let _ = writeln!(s, "- folder: `{}`", evaluation.path);
     let _ = writeln!(s, "- layout: {}", evaluation.layout);
     let _ = writeln!(s, "- classes: {}", evaluation.classes);
-    if !evaluation.classes_without_enrolment.is_empty() {
+    if !evaluation.left_out.classes_without_enrolment.is_empty() {
         let _ = writeln!(
             s,
             "- left out (nothing to name them from): {}",
-            evaluation.classes_without_enrolment.join(", ")
+            evaluation.left_out.classes_without_enrolment.join(", ")
         );
     }
-    if evaluation.ignored_files > 0 {
-        let _ = writeln!(s, "- non-image files ignored: {}", evaluation.ignored_files);
+    if evaluation.left_out.ignored_files > 0 {
+        let _ = writeln!(
+            s,
+            "- non-image files ignored: {}",
+            evaluation.left_out.ignored_files
+        );
     }
     for skipped in &evaluation.skipped {
         let _ = writeln!(s, "- skipped: {skipped}");

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use vision::{ModelRegistry, ModelSpec};
 
-use crate::dataset::{Dataset, Item};
+use crate::dataset::{Dataset, Item, LeftOut};
 use crate::features::FeatureSource;
 use crate::judges::MemoryChoice;
 use crate::metrics::Tally;
@@ -25,10 +25,10 @@ pub struct Evaluation {
     pub layout: String,
     /// Classes found with something to name them from.
     pub classes: usize,
-    /// Classes left out: asked images but nothing to name them from.
-    pub classes_without_enrolment: Vec<String>,
-    /// Non-image files in class folders (left out).
-    pub ignored_files: usize,
+    /// Classes left out (asked images but nothing to name them from) and non-image files in class folders;
+    /// flattened, so the JSON keeps their keys.
+    #[serde(flatten)]
+    pub left_out: LeftOut,
     /// The memories compared, in report order.
     pub memories: Vec<String>,
     /// One entry per model and feature choice.
@@ -106,8 +106,7 @@ pub fn evaluate(args: &Args) -> Result<Evaluation> {
         path: args.data.display().to_string(),
         layout: dataset.layout.describe(),
         classes: dataset.classes.len(),
-        classes_without_enrolment: dataset.classes_without_enrolment.clone(),
-        ignored_files: dataset.ignored_files,
+        left_out: dataset.left_out.clone(),
         memories: args.memories.iter().map(|m| m.name().to_owned()).collect(),
         runs: Vec::new(),
         skipped: Vec::new(),
