@@ -78,19 +78,6 @@ pub struct Policy {
     pub window: Duration,
 }
 
-/// Settings of the supervisor itself.
-#[derive(Debug, Clone)]
-pub struct Settings {
-    /// Seconds between SIGTERM and SIGKILL when an agent is stopped.
-    pub stop_timeout: Duration,
-    /// How long to wait for the daemon to serve before starting the other agents anyway.
-    pub ready_timeout: Duration,
-    /// Where agents' log files go (default: the run directory's `logs/`).
-    pub log_dir: Option<PathBuf>,
-    /// Folders searched for agent binaries before `PATH`.
-    pub bin_dirs: Vec<PathBuf>,
-}
-
 /// One agent as it will be run.
 #[derive(Debug, Clone)]
 pub struct AgentSpec {
@@ -106,6 +93,19 @@ pub struct AgentSpec {
     pub daemon: bool,
     /// CPUs the process (and every thread it starts) may run on; empty: wherever the scheduler likes.
     pub cpus: Vec<usize>,
+}
+
+/// Settings of the supervisor itself.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// Seconds between SIGTERM and SIGKILL when an agent is stopped.
+    pub stop_timeout: Duration,
+    /// How long to wait for the daemon to serve before starting the other agents anyway.
+    pub ready_timeout: Duration,
+    /// Where agents' log files go (default: the run directory's `logs/`).
+    pub log_dir: Option<PathBuf>,
+    /// Folders searched for agent binaries before `PATH`.
+    pub bin_dirs: Vec<PathBuf>,
 }
 
 /// A loaded and checked process set.

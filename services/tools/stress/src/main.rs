@@ -286,7 +286,7 @@ fn measure_all(setup: &Setup, points: &[(Sweep, Point)]) -> anyhow::Result<Vec<P
             "  zero-copy p50 {:.0} µs p99 {:.0} µs, {} dropped; copying p50 {} µs",
             r.zero_copy.latency.p50_us,
             r.zero_copy.latency.p99_us,
-            r.zero_copy.dropped,
+            r.zero_copy.frames.dropped,
             r.copying
                 .as_ref()
                 .map(|c| format!("{:.0}", c.latency.p50_us))

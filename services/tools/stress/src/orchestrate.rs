@@ -80,18 +80,27 @@ pub struct SubscriberResult {
 pub struct Phase {
     /// Latency percentiles over every frame every subscriber received.
     pub latency: Summary,
-    /// Frames received, all subscribers together.
-    pub frames: u64,
-    /// Frames the publishers were due to deliver to all subscribers in the window.
-    pub expected: u64,
-    /// Frames lost, all subscribers together.
-    pub dropped: u64,
+    /// Frames received, due and lost; flattened, so each count is a key of the phase's own JSON.
+    #[serde(flatten)]
+    pub frames: FrameCounts,
     /// Per subscriber.
     pub subscribers: Vec<SubscriberResult>,
     /// Per process.
     pub cpu: Vec<Cpu>,
     /// Seconds the window lasted.
     pub window_s: f64,
+}
+
+/// A phase's frames, all subscribers together.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FrameCounts {
+    /// Frames received.
+    #[serde(rename = "frames")]
+    pub received: u64,
+    /// Frames the publishers were due to deliver in the window.
+    pub expected: u64,
+    /// Frames lost.
+    pub dropped: u64,
 }
 
 impl Phase {
@@ -424,9 +433,11 @@ fn phase(
         .collect();
     Ok(Phase {
         latency: Summary::of(&hist),
-        frames: subscribers.iter().map(|s| s.frames).sum(),
-        expected: expected.round() as u64,
-        dropped: subscribers.iter().map(|s| s.dropped).sum(),
+        frames: FrameCounts {
+            received: subscribers.iter().map(|s| s.frames).sum(),
+            expected: expected.round() as u64,
+            dropped: subscribers.iter().map(|s| s.dropped).sum(),
+        },
         subscribers,
         cpu,
         window_s: w.window_s,
@@ -436,4 +447,32 @@ fn phase(
 /// Folder for this run's logs and sockets.
 pub fn work_dir(domain: &Domain) -> PathBuf {
     Path::new("/tmp").join(format!("wit-{}", domain.name()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_phase_keeps_its_frame_counts_as_keys_of_its_own() {
+        let phase = Phase {
+            latency: Summary::of(&histogram().expect("histogram")),
+            frames: FrameCounts {
+                received: 9,
+                expected: 10,
+                dropped: 1,
+            },
+            subscribers: Vec::new(),
+            cpu: Vec::new(),
+            window_s: 1.0,
+        };
+        let json = serde_json::to_string(&phase).expect("serialisable");
+        assert!(
+            json.starts_with(r#"{"latency":{"#)
+                && json.ends_with(
+                    r#"},"frames":9,"expected":10,"dropped":1,"subscribers":[],"cpu":[],"window_s":1.0}"#
+                ),
+            "{json}"
+        );
+    }
 }
