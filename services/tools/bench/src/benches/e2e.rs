@@ -22,12 +22,9 @@ const READY_TIMEOUT: Duration = Duration::from_secs(120);
 /// The goal of end of speech → start of the answer, p50, ms.
 const GOAL_MS: f64 = 1000.0;
 
-/// `scripts/bench e2e`'s options.
+/// End-to-end latency: end of a spoken question → start of the spoken answer.
 #[derive(Parser, Debug)]
-#[command(
-    name = "bench e2e",
-    about = "End-to-end latency: end of a spoken question → start of the spoken answer"
-)]
+#[command(name = "bench e2e")]
 struct Options {
     /// Perception's model.
     #[arg(long, default_value = "dinov2-s14")]
@@ -356,20 +353,16 @@ mod tests {
         let opts = Options::try_parse_from(["bench e2e"]).unwrap();
         let run = summarise(&opts, &[], &report.exchanges, &judgement);
         assert!(run.report.starts_with("3 questions"), "{}", run.report);
-        // Nearest rank over 700, 900, 600: p50 700, p90 and max 900.
-        assert!(run
-            .report
-            .contains("| end of speech → transcript on the blackboard | 3 | 700 | 900 | 900 |"));
-        assert!(run
-            .report
-            .contains("| transcript → reply decided (controller) | 3 | 1 | 1 | 1 |"));
-        // The unanswered question has no answer time: 800 and 1200.
-        assert!(run
-            .report
-            .contains("| end of speech → start of the spoken answer | 2 | 800 | 1200 | 1200 |"));
-        assert!(run
-            .report
-            .contains("Replies right: 2/3, 1 extra exchanges."));
+        for row in [
+            // Nearest rank over 700, 900, 600: p50 700, p90 and max 900.
+            "| end of speech → transcript on the blackboard | 3 | 700 | 900 | 900 |",
+            "| transcript → reply decided (controller) | 3 | 1 | 1 | 1 |",
+            // The unanswered question has no answer time: 800 and 1200.
+            "| end of speech → start of the spoken answer | 2 | 800 | 1200 | 1200 |",
+            "Replies right: 2/3, 1 extra exchanges.",
+        ] {
+            assert!(run.report.contains(row), "{row:?} not in:\n{}", run.report);
+        }
         let goal = run.figures[0].goal.as_ref().unwrap();
         assert_eq!((run.figures[0].value, goal.met), (800.0, true));
     }

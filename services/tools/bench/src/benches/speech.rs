@@ -28,12 +28,9 @@ const RATE: u32 = 16_000;
 /// The goal: ≤ 300 ms p50 from the utterance's write to `audio` to `text`, for a 1.2–1.8 s command.
 const GOAL_MS: f64 = 300.0;
 
-/// `scripts/bench speech`'s options (lists are space-separated, as the shell script took them).
+/// Speech accuracy and latency through listener and transcriber.
 #[derive(Parser, Debug)]
-#[command(
-    name = "bench speech",
-    about = "Speech accuracy and latency through listener and transcriber"
-)]
+#[command(name = "bench speech")]
 struct Options {
     /// whisper.cpp thread counts to compare.
     #[arg(long, default_value = "1 2")]

@@ -26,12 +26,9 @@ const BOUNDARY: &[u8] = b"--whatisthisframe";
 /// The seconds of features perception-latency ignores first, which the CPU window skips too.
 const WARMUP_S: u64 = 3;
 
-/// `scripts/bench viewer`'s options.
+/// The viewer's CPU use and the perception frame rate beside it.
 #[derive(Parser, Debug)]
-#[command(
-    name = "bench viewer",
-    about = "The viewer's CPU use and the perception frame rate beside it"
-)]
+#[command(name = "bench viewer")]
 struct Options {
     /// Seconds per case (at least 3).
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(3..))]
