@@ -11,6 +11,9 @@ pub const CAMERA: &str = "camera";
 pub const FEATURES: &str = "features";
 /// The last utterance heard (and the controller's guard).
 pub const AUDIO: &str = "audio";
+/// The listener's speculative utterance: its speech so far, written as soon as a pause begins, so the
+/// transcriber can start before `audio` confirms the pause.
+pub const AUDIO_CANDIDATE: &str = "audio/candidate";
 /// The last transcript.
 pub const TEXT: &str = "text";
 /// The name the robot last said.
@@ -62,6 +65,14 @@ pub const SYSTEM_KEYS: &[KeySpec] = &[
         max_len: 16_000 * 30,
         validity: Some(2.0),
         about: "one utterance, 16 kHz mono; empty while the controller guards it",
+    },
+    KeySpec {
+        name: AUDIO_CANDIDATE,
+        kind: ValueKind::Audio,
+        max_len: 16_000 * 30,
+        // Confirmed (0.3 s) or superseded well within this.
+        validity: Some(1.0),
+        about: "an utterance whose pause has begun but is not yet confirmed, 16 kHz mono",
     },
     KeySpec {
         name: TEXT,

@@ -172,7 +172,10 @@ pub struct AudioHeader {
     pub tag: PayloadTag,
     /// Samples per second.
     pub sample_rate: u32,
-    _pad: u32,
+    /// The writer's number of a speculative candidate (from 1; 0 for none). On `audio/candidate` it is the
+    /// candidate's own number; on `audio` the number of the candidate that holds this utterance's whole speech
+    /// (no speech came after it), whose transcript may then be taken as this utterance's.
+    pub candidate: u32,
     /// Monotonic time of the first sample, ns.
     pub start_ns: u64,
     /// Monotonic time just after the last sample, ns (the end of the utterance).
@@ -180,14 +183,22 @@ pub struct AudioHeader {
 }
 
 impl AudioHeader {
-    /// A header for mono audio at `sample_rate` spanning `start_ns..end_ns`.
+    /// A header for mono audio at `sample_rate` spanning `start_ns..end_ns`, of no candidate.
     pub fn new(sample_rate: u32, start_ns: u64, end_ns: u64) -> Self {
         Self {
             tag: PayloadTag::default(),
             sample_rate,
-            _pad: 0,
+            candidate: 0,
             start_ns,
             end_ns,
+        }
+    }
+
+    /// The same header naming candidate `number` (0: none).
+    pub fn with_candidate(self, number: u32) -> Self {
+        Self {
+            candidate: number,
+            ..self
         }
     }
 }

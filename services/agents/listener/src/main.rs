@@ -1,5 +1,7 @@
 //! `listener`: cuts the microphone (or replayed wav files) into utterances at silence and writes each one to
 //! `audio` zero-copy, at priority 1.0 — so the controller's priority-2.0 guard keeps the robot from hearing itself.
+//! As soon as an utterance's pause begins it also offers the speech so far on `audio/candidate`, so the
+//! transcriber can start while the pause is confirmed (docs/ARCHITECTURE.md, "Answering sooner").
 
 mod echo;
 
@@ -12,7 +14,7 @@ use blackboard::{agent, AgentArgs, WriteOptions, WriteOutcome};
 use clap::Parser;
 use shared::{clock, keys, Audio, AudioHeader};
 use speech::source::{self, SourceOptions, SourceSpec};
-use speech::vad::{Segmenter, SegmenterConfig};
+use speech::vad::{Event, Segmenter, SegmenterConfig, Utterance};
 
 /// Microphone (or wav replay) → utterances → `audio`.
 #[derive(Parser, Debug)]
@@ -30,6 +32,13 @@ struct Args {
     /// Seconds of quiet that end an utterance (the paper: 0.3).
     #[arg(long, default_value_t = 0.3)]
     pause: f64,
+    /// Seconds of quiet after which the speech so far is offered on `audio/candidate` (whole chunks, at least
+    /// one; at most `--pause`).
+    #[arg(long, default_value_t = 0.064)]
+    candidate_after: f64,
+    /// Offer no candidates: the transcriber then starts only when the pause is confirmed.
+    #[arg(long)]
+    no_candidates: bool,
     /// Replay: seconds of silence between files.
     #[arg(long, default_value_t = 1.0)]
     gap: f64,
@@ -66,6 +75,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         energy_threshold: args.energy,
         pause_s: args.pause,
         chunk_samples: options.chunk_samples,
+        candidate_after_s: (!args.no_candidates).then_some(args.candidate_after),
         ..SegmenterConfig::default()
     };
     // Open the device before connecting, so a missing microphone is reported at once.
@@ -73,11 +83,14 @@ fn run(args: Args) -> anyhow::Result<()> {
     let Some(space) = program.connect()? else {
         return Ok(());
     };
-    let mut writer = space.payload_writer::<Audio>(keys::AUDIO)?;
     let mut echo = args.echo_dir.map(echo::Echo::new);
-    let write_opts = WriteOptions {
-        validity: Some(args.validity),
-        priority: args.priority,
+    let mut out = Outlet {
+        audio: space.payload_writer::<Audio>(keys::AUDIO)?,
+        candidates: space.payload_writer::<Audio>(keys::AUDIO_CANDIDATE)?,
+        options: WriteOptions {
+            validity: Some(args.validity),
+            priority: args.priority,
+        },
     };
     tracing::info!("listening to {}", input.describe());
     let mut segmenter = Segmenter::new(vad.clone())?;
@@ -89,7 +102,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         let Some(mut chunk) = input.next_chunk()? else {
             if let Some(u) = segmenter.finish() {
-                publish(&mut writer, &u, position, rate, write_opts)?;
+                publish(&mut out, &u, stamp(&u, position, rate))?;
             }
             if args.repeat {
                 input = source::open(&spec, &options)?;
@@ -103,29 +116,65 @@ fn run(args: Args) -> anyhow::Result<()> {
             e.mix_into(&mut chunk);
         }
         position += chunk.len() as u64;
-        for u in segmenter.push(&chunk) {
-            publish(&mut writer, &u, position, rate, write_opts)?;
+        for event in segmenter.push_events(&chunk) {
+            match event {
+                Event::Ended(u) => publish(&mut out, &u, stamp(&u, position, rate))?,
+                Event::Candidate(u) => offer(&mut out, &u, stamp(&u, position, rate))?,
+                Event::Resumed => tracing::debug!("speech resumed: the candidate is stale"),
+                Event::Started => tracing::debug!("speech started"),
+            }
         }
     }
     Ok(())
 }
 
-/// Writes one utterance, stamped with when its speech started and ended on the monotonic clock.
-fn publish(
-    writer: &mut blackboard::PayloadWriter<'_, Audio>,
-    u: &speech::vad::Utterance,
-    position: u64,
-    rate: f64,
+/// Where utterances go: `audio`, and `audio/candidate` ahead of their confirmation.
+struct Outlet<'s> {
+    audio: blackboard::PayloadWriter<'s, Audio>,
+    candidates: blackboard::PayloadWriter<'s, Audio>,
+    /// The utterances' validity and priority.
     options: WriteOptions,
-) -> anyhow::Result<()> {
+}
+
+/// The header of `u`: when its speech started and ended on the monotonic clock, and its candidate.
+fn stamp(u: &Utterance, position: u64, rate: f64) -> AudioHeader {
     let now = clock::now_ns();
     let ago = |sample: u64| (position.saturating_sub(sample) as f64 / rate * 1e9) as u64;
-    let header = AudioHeader::new(
+    AudioHeader::new(
         16_000,
         now.saturating_sub(ago(u.start_sample)),
         now.saturating_sub(ago(u.speech_end_sample)),
+    )
+    .with_candidate(u.candidate)
+}
+
+/// Offers a candidate: the key's own validity, the utterances' priority. It is only ever a head start, so a
+/// refusal is no error (the utterance that confirms it goes to `audio` and meets the guard there).
+fn offer(out: &mut Outlet<'_>, u: &Utterance, header: AudioHeader) -> anyhow::Result<()> {
+    let options = WriteOptions {
+        validity: keys::validity(keys::AUDIO_CANDIDATE),
+        ..out.options
+    };
+    let outcome = out
+        .candidates
+        .write_slice(header, &u.samples, options)
+        .context("writing a candidate")?;
+    tracing::debug!(
+        "candidate {} of {:.2} s: {}",
+        u.candidate,
+        u.duration_s(),
+        if outcome.accepted() {
+            "offered"
+        } else {
+            "refused"
+        }
     );
-    match writer.write_slice(header, &u.samples, options) {
+    Ok(())
+}
+
+/// Writes one utterance.
+fn publish(out: &mut Outlet<'_>, u: &Utterance, header: AudioHeader) -> anyhow::Result<()> {
+    match out.audio.write_slice(header, &u.samples, out.options) {
         Ok(WriteOutcome::Accepted { .. }) => {
             tracing::info!(
                 "utterance of {:.2} s written{}",

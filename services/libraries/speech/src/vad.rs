@@ -12,6 +12,12 @@
 //! - a phrase with fewer than `phrase_min` seconds of chunks before its final pause is discarded (a click);
 //! - the emitted utterance keeps `non_speaking` seconds of the final pause, like the original.
 //!
+//! For a listener that answers sooner it also offers each phrase as a *candidate* as soon as its pause begins
+//! ([`Event::Candidate`], after `candidate_after_s` of quiet): the speech so far, which a transcriber may start on
+//! while the pause is confirmed. The utterance that ends the phrase names the candidate when no speech came
+//! after it ([`Utterance::candidate`]); speech that resumes first ([`Event::Resumed`]) makes it stale. The pause
+//! rule that *ends* an utterance is unchanged.
+//!
 //! Unlike the original it also caps an utterance at `max_utterance` seconds (continuous noise above the
 //! threshold would otherwise grow one phrase without bound); at the cap the phrase is emitted as it is, like
 //! `speech_recognition`'s `phrase_time_limit`, and the next loud chunk starts a new one.
@@ -27,6 +33,9 @@ pub struct SegmenterConfig {
     pub energy_threshold: f64,
     /// Seconds of quiet chunks that end an utterance (paper: 0.3).
     pub pause_s: f64,
+    /// Seconds of quiet after which a phrase is offered as a candidate (rounded up to whole chunks, at least
+    /// one, at most the pause); `None` offers none.
+    pub candidate_after_s: Option<f64>,
     /// Minimum seconds of chunks before the final pause for a phrase to count (speech_recognition: 0.3).
     pub phrase_min_s: f64,
     /// Seconds of quiet kept before and after the speech (paper: 0.3).
@@ -42,6 +51,8 @@ impl Default for SegmenterConfig {
         Self {
             energy_threshold: 300.0,
             pause_s: 0.3,
+            // The first quiet chunk: Whisper (~0.2 s) is then done before the pause is confirmed.
+            candidate_after_s: Some(0.064),
             phrase_min_s: 0.3,
             non_speaking_s: 0.3,
             max_utterance_s: 10.0,
@@ -81,7 +92,17 @@ impl SegmenterConfig {
             phrase_min: to_chunks("phrase_min_s", self.phrase_min_s)?,
             non_speaking: to_chunks("non_speaking_s", self.non_speaking_s)?,
             max_chunks: to_chunks("max_utterance_s", self.max_utterance_s)?,
+            candidate: match self.candidate_after_s {
+                Some(v) => Some(to_chunks("candidate_after_s", v)?.max(1)),
+                None => None,
+            },
         };
+        if let Some(c) = self.candidate_after_s.filter(|&c| c > self.pause_s) {
+            return Err(ConfigError(format!(
+                "candidate_after_s ({c}) must not exceed pause_s ({})",
+                self.pause_s
+            )));
+        }
         if self.non_speaking_s > self.pause_s {
             return Err(ConfigError(format!(
                 "non_speaking_s ({}) must not exceed pause_s ({})",
@@ -104,6 +125,7 @@ struct Counts {
     phrase_min: usize,
     non_speaking: usize,
     max_chunks: usize,
+    candidate: Option<usize>,
 }
 
 /// One utterance cut from the stream.
@@ -117,6 +139,22 @@ pub struct Utterance {
     pub speech_end_sample: u64,
     /// True when the utterance was cut at `max_utterance_s` instead of at a pause.
     pub truncated: bool,
+    /// The candidate's number (from 1) for an [`Event::Candidate`]; for an ended utterance, the number of the
+    /// candidate that holds all of its speech (nothing loud after it), or 0 when none does.
+    pub candidate: u32,
+}
+
+/// What one chunk of the stream changed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// A loud chunk started a phrase.
+    Started,
+    /// The phrase's pause has begun: the speech so far, offered before the pause is confirmed.
+    Candidate(Utterance),
+    /// Speech came back before the pause was confirmed: the last candidate is stale, the phrase goes on.
+    Resumed,
+    /// The pause was confirmed (or the cap reached): the utterance.
+    Ended(Utterance),
 }
 
 impl Utterance {
@@ -154,6 +192,10 @@ pub struct Segmenter {
     last_loud_end: u64,
     /// Stream position after the last whole chunk.
     position: u64,
+    /// Number of the candidate offered in the current pause (0: none offered since the last loud chunk).
+    offered: u32,
+    /// Number of the last candidate offered.
+    last_candidate: u32,
 }
 
 impl Segmenter {
@@ -171,6 +213,8 @@ impl Segmenter {
             frames_start: 0,
             last_loud_end: 0,
             position: 0,
+            offered: 0,
+            last_candidate: 0,
         })
     }
 
@@ -186,6 +230,17 @@ impl Segmenter {
 
     /// Feeds samples; returns the utterances they complete (usually none, sometimes one).
     pub fn push(&mut self, samples: &[i16]) -> Vec<Utterance> {
+        self.push_events(samples)
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Ended(u) => Some(u),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Feeds samples; returns what they changed, in stream order (at most one event per chunk).
+    pub fn push_events(&mut self, samples: &[i16]) -> Vec<Event> {
         let mut done = Vec::new();
         let n = self.config.chunk_samples;
         let mut rest = samples;
@@ -195,8 +250,8 @@ impl Segmenter {
             rest = &rest[take..];
             if self.pending.len() == n {
                 let chunk = std::mem::replace(&mut self.pending, Vec::with_capacity(n));
-                if let Some(u) = self.push_chunk(chunk) {
-                    done.push(u);
+                if let Some(e) = self.push_chunk(chunk) {
+                    done.push(e);
                 }
             }
         }
@@ -211,6 +266,7 @@ impl Segmenter {
             if rms(&pending) > self.config.energy_threshold {
                 self.last_loud_end = self.position;
                 self.pause_count = 0;
+                self.offered = 0;
             } else {
                 self.pause_count += 1;
             }
@@ -226,7 +282,7 @@ impl Segmenter {
         long_enough.then_some(utterance)
     }
 
-    fn push_chunk(&mut self, chunk: Vec<i16>) -> Option<Utterance> {
+    fn push_chunk(&mut self, chunk: Vec<i16>) -> Option<Event> {
         let loud = rms(&chunk) > self.config.energy_threshold;
         let len = chunk.len() as u64;
         self.frames.push_back(chunk);
@@ -237,6 +293,7 @@ impl Segmenter {
                 self.pause_count = 0;
                 self.phrase_chunks_reset();
                 self.last_loud_end = self.position;
+                return Some(Event::Started);
             } else {
                 // Keep only the lead-in.
                 while self.frames.len() > self.counts.non_speaking {
@@ -247,19 +304,29 @@ impl Segmenter {
             }
             return None;
         }
+        let resumed = loud && self.offered != 0;
         if loud {
             self.pause_count = 0;
             self.last_loud_end = self.position;
+            self.offered = 0;
         } else {
             self.pause_count += 1;
         }
         if self.frames.len() >= self.counts.max_chunks {
-            return Some(self.take_utterance(true));
+            return Some(Event::Ended(self.take_utterance(true)));
+        }
+        let speech_chunks = self.phrase_chunks().saturating_sub(self.pause_count);
+        if Some(self.pause_count) == self.counts.candidate
+            && speech_chunks >= self.counts.phrase_min
+        {
+            return Some(Event::Candidate(self.offer()));
+        }
+        if resumed {
+            return Some(Event::Resumed);
         }
         if self.pause_count > self.counts.pause {
-            let speech_chunks = self.phrase_chunks().saturating_sub(self.pause_count);
             if speech_chunks >= self.counts.phrase_min {
-                return Some(self.take_utterance(false));
+                return Some(Event::Ended(self.take_utterance(false)));
             }
             // Too short: drop it and keep waiting, keeping the recent quiet as the next lead-in.
             self.in_phrase = false;
@@ -282,6 +349,19 @@ impl Segmenter {
         self.lead_in = self.frames.len();
     }
 
+    /// The phrase so far as a new candidate (the frames stay: the phrase goes on).
+    fn offer(&mut self) -> Utterance {
+        self.last_candidate = self.last_candidate.wrapping_add(1).max(1);
+        self.offered = self.last_candidate;
+        Utterance {
+            samples: self.frames.iter().flatten().copied().collect(),
+            start_sample: self.frames_start,
+            speech_end_sample: self.last_loud_end,
+            truncated: false,
+            candidate: self.offered,
+        }
+    }
+
     /// Builds the utterance from the frames, dropping pause chunks beyond `non_speaking`, and starts waiting.
     fn take_utterance(&mut self, truncated: bool) -> Utterance {
         let drop = self.pause_count.saturating_sub(self.counts.non_speaking);
@@ -298,6 +378,8 @@ impl Segmenter {
             start_sample: self.frames_start,
             speech_end_sample: self.last_loud_end,
             truncated,
+            // A cut at the cap is not the phrase a candidate offered.
+            candidate: if truncated { 0 } else { self.offered },
         };
         self.reset_waiting();
         utterance
@@ -309,6 +391,7 @@ impl Segmenter {
         self.pause_count = 0;
         self.lead_in = 0;
         self.frames_start = self.position;
+        self.offered = 0;
     }
 }
 
@@ -433,6 +516,85 @@ mod tests {
         assert_eq!(a, run(&s, 100_000));
     }
 
+    fn events(samples: &[i16]) -> Vec<Event> {
+        let mut seg = Segmenter::new(SegmenterConfig::default()).unwrap();
+        samples
+            .chunks(700)
+            .flat_map(|p| seg.push_events(p))
+            .collect()
+    }
+
+    #[test]
+    fn a_confirmed_pause_ends_the_utterance_its_candidate_offered() {
+        let got = events(&signal(&[0.5, 1.0, 1.0]));
+        let [Event::Started, Event::Candidate(c), Event::Ended(u)] = got.as_slice() else {
+            panic!("{got:?}");
+        };
+        assert_eq!(c.candidate, 1);
+        assert_eq!(u.candidate, 1, "no speech after the candidate");
+        assert_eq!(
+            (c.start_sample, c.speech_end_sample),
+            (u.start_sample, u.speech_end_sample)
+        );
+        // The candidate is the utterance less the rest of the kept pause.
+        assert!(u.samples.starts_with(&c.samples));
+        assert_eq!(u.samples.len() - c.samples.len(), 4 * 1024);
+    }
+
+    #[test]
+    fn resumed_speech_makes_the_candidate_stale() {
+        let got = events(&signal(&[0.5, 0.6, 0.2, 0.6, 1.0]));
+        let kinds: Vec<&str> = got
+            .iter()
+            .map(|e| match e {
+                Event::Started => "started",
+                Event::Candidate(_) => "candidate",
+                Event::Resumed => "resumed",
+                Event::Ended(_) => "ended",
+            })
+            .collect();
+        assert_eq!(
+            kinds,
+            ["started", "candidate", "resumed", "candidate", "ended"]
+        );
+        let (Event::Candidate(first), Event::Candidate(second), Event::Ended(u)) =
+            (&got[1], &got[3], &got[4])
+        else {
+            unreachable!()
+        };
+        assert_eq!((first.candidate, second.candidate), (1, 2));
+        assert_eq!(
+            u.candidate, 2,
+            "the utterance is the second candidate's, never the first's"
+        );
+        assert!(u.samples.len() > first.samples.len() + 8 * 1024);
+    }
+
+    #[test]
+    fn no_candidate_when_asked_for_none_or_cut_at_the_cap() {
+        let mut seg = Segmenter::new(SegmenterConfig {
+            candidate_after_s: None,
+            ..SegmenterConfig::default()
+        })
+        .unwrap();
+        let got = seg.push_events(&signal(&[0.5, 1.0, 1.0]));
+        assert!(matches!(got.as_slice(), [Event::Started, Event::Ended(u)] if u.candidate == 0));
+        let mut seg = Segmenter::new(SegmenterConfig {
+            max_utterance_s: 2.0,
+            ..SegmenterConfig::default()
+        })
+        .unwrap();
+        let got = seg.push_events(&signal(&[0.0, 1.0, 0.1, 3.0]));
+        let ended: Vec<_> = got
+            .iter()
+            .filter_map(|e| match e {
+                Event::Ended(u) => Some(u),
+                _ => None,
+            })
+            .collect();
+        assert!(ended[0].truncated && ended[0].candidate == 0, "{ended:?}");
+    }
+
     #[test]
     fn finish_emits_a_phrase_in_progress() {
         let s = signal(&[0.5, 1.0]);
@@ -475,6 +637,10 @@ mod tests {
             },
             SegmenterConfig {
                 max_utterance_s: 0.5,
+                ..Default::default()
+            },
+            SegmenterConfig {
+                candidate_after_s: Some(0.5),
                 ..Default::default()
             },
         ];
