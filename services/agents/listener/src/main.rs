@@ -14,7 +14,10 @@ use blackboard::{agent, AgentArgs, WriteOptions, WriteOutcome};
 use clap::Parser;
 use shared::{clock, keys, Audio, AudioHeader};
 use speech::source::{self, SourceOptions, SourceSpec};
-use speech::vad::{Event, Segmenter, SegmenterConfig, Utterance};
+use speech::vad::silero::{SileroConfig, SileroDetector};
+use speech::vad::{
+    DetectorKind, EnergyDetector, Event, Segmenter, SegmenterConfig, SpeechDetector, Utterance,
+};
 
 /// Microphone (or wav replay) → utterances → `audio`.
 #[derive(Parser, Debug)]
@@ -26,7 +29,11 @@ struct Args {
     /// `media:PATH[,PATH...]` (the same for the sound of any audio or video file, decoded by ffmpeg).
     #[arg(long, default_value = "mic")]
     source: String,
-    /// RMS of an int16 chunk above which it counts as speech (the paper: 300).
+    /// What decides that a chunk is speech: `silero` (Silero VAD, models/silero_vad.onnx; holds in noise) or
+    /// `energy` (the paper's rule: RMS above `--energy`).
+    #[arg(long, default_value_t = DetectorKind::Silero)]
+    vad: DetectorKind,
+    /// With `--vad energy`: RMS of an int16 chunk above which it counts as speech (the paper: 300).
     #[arg(long, default_value_t = 300.0)]
     energy: f64,
     /// Seconds of quiet that end an utterance (the paper: 0.3).
@@ -78,7 +85,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         candidate_after_s: (!args.no_candidates).then_some(args.candidate_after),
         ..SegmenterConfig::default()
     };
-    // Open the device before connecting, so a missing microphone is reported at once.
+    // Load the detector and open the device before connecting, so a missing model or microphone is reported at
+    // once.
+    let mut detector = load_detector(args.vad, args.energy)?;
     let mut input = source::open(&spec, &options)?;
     let Some(space) = program.connect()? else {
         return Ok(());
@@ -93,7 +102,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         },
     };
     tracing::info!("listening to {}", input.describe());
-    let mut segmenter = Segmenter::new(vad.clone())?;
+    let mut segmenter = Segmenter::with_detector(vad.clone(), detector)?;
     let rate = f64::from(speech::wav::SAMPLE_RATE);
     let mut position: u64 = 0;
     loop {
@@ -106,7 +115,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             if args.repeat {
                 input = source::open(&spec, &options)?;
-                segmenter = Segmenter::new(vad.clone())?;
+                // A new replay is a new stream: Silero's state starts again.
+                detector = load_detector(args.vad, args.energy)?;
+                segmenter = Segmenter::with_detector(vad.clone(), detector)?;
                 continue;
             }
             tracing::info!("replay finished");
@@ -126,6 +137,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The detector `--vad` names.
+fn load_detector(kind: DetectorKind, energy: f64) -> anyhow::Result<Box<dyn SpeechDetector>> {
+    Ok(match kind {
+        DetectorKind::Silero => Box::new(SileroDetector::load(None, SileroConfig::default())?),
+        DetectorKind::Energy => Box::new(EnergyDetector { threshold: energy }),
+    })
 }
 
 /// Where utterances go: `audio`, and `audio/candidate` ahead of their confirmation.

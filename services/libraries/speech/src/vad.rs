@@ -18,6 +18,9 @@
 //! after it ([`Utterance::candidate`]); speech that resumes first ([`Event::Resumed`]) makes it stale. The pause
 //! rule that *ends* an utterance is unchanged.
 //!
+//! Whether a chunk is speech is a [`SpeechDetector`]'s answer: the energy rule above ([`Segmenter::new`]) or
+//! Silero VAD ([`silero`], given to [`Segmenter::with_detector`]), which holds in noise the rule cannot.
+//!
 //! Unlike the original it also caps an utterance at `max_utterance` seconds (continuous noise above the
 //! threshold would otherwise grow one phrase without bound); at the cap the phrase is emitted as it is, like
 //! `speech_recognition`'s `phrase_time_limit`, and the next loud chunk starts a new one.
@@ -25,6 +28,11 @@
 use std::collections::VecDeque;
 
 use crate::wav::SAMPLE_RATE;
+
+pub mod detector;
+pub mod silero;
+
+pub use detector::{DetectorKind, EnergyDetector, SpeechDetector};
 
 /// Parameters of the segmenter. `Default` gives the paper's values.
 #[derive(Debug, Clone, PartialEq)]
@@ -178,6 +186,8 @@ pub fn rms(samples: &[i16]) -> f64 {
 pub struct Segmenter {
     config: SegmenterConfig,
     counts: Counts,
+    /// What says whether a chunk is speech.
+    detector: Box<dyn SpeechDetector>,
     /// Samples not yet forming a whole chunk.
     pending: Vec<i16>,
     /// Chunks of the current phrase, or the lead-in while waiting.
@@ -199,12 +209,24 @@ pub struct Segmenter {
 }
 
 impl Segmenter {
-    /// A segmenter with the given parameters.
+    /// A segmenter with the given parameters and the paper's energy rule (`energy_threshold`).
     pub fn new(config: SegmenterConfig) -> Result<Self, ConfigError> {
+        let energy = EnergyDetector {
+            threshold: config.energy_threshold,
+        };
+        Self::with_detector(config, Box::new(energy))
+    }
+
+    /// A segmenter that asks `detector` whether each chunk is speech (`energy_threshold` is then unused).
+    pub fn with_detector(
+        config: SegmenterConfig,
+        detector: Box<dyn SpeechDetector>,
+    ) -> Result<Self, ConfigError> {
         let counts = config.counts()?;
         Ok(Self {
             config,
             counts,
+            detector,
             pending: Vec::new(),
             frames: VecDeque::new(),
             in_phrase: false,
@@ -263,7 +285,7 @@ impl Segmenter {
         let pending = std::mem::take(&mut self.pending);
         if self.in_phrase && !pending.is_empty() {
             self.position += pending.len() as u64;
-            if rms(&pending) > self.config.energy_threshold {
+            if self.detector.is_speech(&pending) {
                 self.last_loud_end = self.position;
                 self.pause_count = 0;
                 self.offered = 0;
@@ -283,7 +305,7 @@ impl Segmenter {
     }
 
     fn push_chunk(&mut self, chunk: Vec<i16>) -> Option<Event> {
-        let loud = rms(&chunk) > self.config.energy_threshold;
+        let loud = self.detector.is_speech(&chunk);
         let len = chunk.len() as u64;
         self.frames.push_back(chunk);
         self.position += len;

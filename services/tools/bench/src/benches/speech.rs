@@ -1,8 +1,10 @@
 //! Speech: command accuracy of listener → transcriber over synthesized variants (espeak-ng voices × rates 120–170 ×
 //! the three scenario commands × noise levels) and the latency from the end of an utterance to `text` on the
 //! blackboard, through the real processes (blackboardd, listener replaying each file in real time through
-//! `speech-bench`, transcriber), for each whisper.cpp thread count given; the table marks the thread count with the
-//! lower p50.
+//! `speech-bench`, transcriber), for each voice-activity detector and whisper.cpp thread count given; the table
+//! marks the thread count with the lower p50. The `pink` level is a steady fan-like noise at the level of speech
+//! around a command and outlasting the listener's cap: the table says, per detector, the longest utterance it
+//! held against the cap and how many commands were still cut at their end.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -25,6 +27,18 @@ const PAD_S: f64 = 0.3;
 /// The recordings' sample rate (the listener's).
 const RATE: u32 = 16_000;
 
+/// `--snr pink`: seconds of steady pink noise before the command and after it (longer than the listener's
+/// 10 s cap, so a detector the noise fools shows it).
+const PINK_LEAD_S: f64 = 1.0;
+const PINK_TAIL_S: f64 = 11.0;
+
+/// The listener's cap on an utterance (`SegmenterConfig::default().max_utterance_s`).
+const CAP_S: f64 = 10.0;
+
+/// A command is cut at its end when its utterance's speech (lead-in included) lasts at most this much longer
+/// than the command itself.
+const CUT_SLACK_S: f64 = 0.6;
+
 /// The goal: ≤ 300 ms p50 from the utterance's write to `audio` to `text`, for a 1.2–1.8 s command.
 const GOAL_MS: f64 = 300.0;
 
@@ -41,9 +55,14 @@ struct Options {
     /// Speaking rates, words per minute.
     #[arg(long, default_value = "120 145 170")]
     rates: String,
-    /// Signal-to-noise ratios in dB of the white noise mixed in; `clean` adds none (the reference row).
-    #[arg(long = "snr", default_value = "clean 20 10")]
+    /// Signal-to-noise ratios in dB of the white noise mixed in; `clean` adds none (the reference row); `pink`
+    /// is steady pink noise at the level of speech (0 dB) from 1 s before the command to 11 s after it, on every
+    /// third clean recording (each voice and rate once).
+    #[arg(long = "snr", default_value = "clean 20 10 pink")]
     snrs: String,
+    /// The listener's voice-activity detectors to compare (`silero`, `energy`).
+    #[arg(long = "vad", default_value = "silero energy")]
+    vads: String,
 }
 
 /// One recording to replay.
@@ -51,6 +70,8 @@ struct Variant {
     path: PathBuf,
     sentence: &'static str,
     label: String,
+    /// Seconds of the command itself (the recording without its padding).
+    speech_s: f64,
 }
 
 /// What `speech-bench` prints for one recording.
@@ -60,6 +81,8 @@ struct Heard {
     expected: String,
     heard: String,
     correct: bool,
+    /// Utterances the listener wrote for the recording.
+    utterances: usize,
     timings: Vec<Timing>,
 }
 
@@ -71,10 +94,18 @@ struct Timing {
     from_audio_write_ms: f64,
 }
 
-/// The results with one thread count.
+/// The results with one detector and thread count.
 struct Row {
+    vad: String,
     threads: String,
     results: Vec<Heard>,
+}
+
+/// The `pink` level of one row: the longest utterance, and the commands cut at their end (of all).
+struct Steady {
+    longest_s: f64,
+    cut: usize,
+    all: usize,
 }
 
 impl Row {
@@ -90,6 +121,41 @@ impl Row {
             .filter(|t| !commands_only || (1.2..=1.8).contains(&t.speech_s))
             .map(pick)
             .collect()
+    }
+
+    /// The `pink` variants' figures (`None` without any); `command_s` gives each label's command length.
+    fn steady(&self, command_s: &dyn Fn(&str) -> Option<f64>) -> Option<Steady> {
+        let pink: Vec<&Heard> = self
+            .results
+            .iter()
+            .filter(|r| r.label.ends_with(PINK_LEVEL))
+            .collect();
+        if pink.is_empty() {
+            return None;
+        }
+        let longest_s = pink
+            .iter()
+            .flat_map(|r| &r.timings)
+            .map(|t| t.speech_s)
+            .fold(0.0, f64::max);
+        // Cut at its end: one utterance, transcribed right, whose speech is the command's (not the noise after it).
+        let cut = pink
+            .iter()
+            .filter(|r| {
+                r.correct
+                    && r.utterances == 1
+                    && command_s(&r.label).is_some_and(|c| {
+                        r.timings
+                            .first()
+                            .is_some_and(|t| t.speech_s <= c + CUT_SLACK_S)
+                    })
+            })
+            .count();
+        Some(Steady {
+            longest_s,
+            cut,
+            all: pink.len(),
+        })
     }
 
     /// Correct of all per noise level, in the order the levels were first met.
@@ -133,8 +199,16 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     let snrs: Vec<&str> = opts.snrs.split_whitespace().collect();
     for s in &snrs {
         anyhow::ensure!(
-            *s == "clean" || s.parse::<f64>().is_ok_and(f64::is_finite),
-            "--snr takes `clean` or a number of dB, not {s:?}"
+            *s == "clean" || *s == "pink" || s.parse::<f64>().is_ok_and(f64::is_finite),
+            "--snr takes `clean`, `pink` or a number of dB, not {s:?}"
+        );
+    }
+    let vads: Vec<&str> = opts.vads.split_whitespace().collect();
+    anyhow::ensure!(!vads.is_empty(), "--vad names no detector");
+    for v in &vads {
+        anyhow::ensure!(
+            ["silero", "energy"].contains(v),
+            "--vad takes silero or energy, not {v:?}"
         );
     }
     let model = shared::paths::models_dir().join("ggml-tiny.en.bin");
@@ -156,8 +230,14 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
         .collect();
     std::fs::write(&manifest, lines)
         .with_context(|| format!("cannot write {}", manifest.display()))?;
-    let rows = measure(&threads, &manifest, variants.len(), work.path())?;
-    summarise(args, &rows, variants.len())
+    let rows = measure(&vads, &threads, &manifest, variants.len(), work.path())?;
+    let lengths: std::collections::HashMap<String, f64> = variants
+        .iter()
+        .map(|v| (v.label.clone(), v.speech_s))
+        .collect();
+    summarise(args, &rows, variants.len(), &|label| {
+        lengths.get(label).copied()
+    })
 }
 
 /// Fails naming the package when `program` cannot be run.
@@ -211,6 +291,7 @@ fn synthesize(opts: &Options, dir: &Path) -> anyhow::Result<Vec<Variant>> {
                     path: wav,
                     sentence,
                     label: format!("{voice} {rate} wpm"),
+                    speech_s: 0.0,
                 });
             }
         }
@@ -218,14 +299,18 @@ fn synthesize(opts: &Options, dir: &Path) -> anyhow::Result<Vec<Variant>> {
     Ok(clean)
 }
 
+/// The label suffix of the `pink` level.
+const PINK_LEVEL: &str = "pink noise";
+
 /// Every clean recording at every noise level: white noise over the whole file at each signal-to-noise ratio,
-/// relative to the RMS of the speech (the file without its padding); `clean` is the recording itself.
+/// relative to the RMS of the speech (the file without its padding); `clean` is the recording itself; `pink` is
+/// the command inside steady pink noise of the speech's RMS, on every third recording.
 fn add_noise(clean: &[Variant], snrs: &[&str]) -> anyhow::Result<Vec<Variant>> {
     // One seeded generator for the whole set, so a run's noise is the same every time.
     let mut rng = rand::rngs::StdRng::seed_from_u64(4);
     let pad = (PAD_S * f64::from(RATE)) as usize;
     let mut out = Vec::new();
-    for v in clean {
+    for (i, v) in clean.iter().enumerate() {
         let mut reader = hound::WavReader::open(&v.path)
             .with_context(|| format!("cannot read {}", v.path.display()))?;
         let spec = reader.spec();
@@ -241,35 +326,92 @@ fn add_noise(clean: &[Variant], snrs: &[&str]) -> anyhow::Result<Vec<Variant>> {
         let rms = (speech.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>()
             / speech.len().max(1) as f64)
             .sqrt();
+        let speech_s = speech.len() as f64 / f64::from(RATE);
         for snr in snrs {
-            if *snr == "clean" {
-                out.push(Variant {
-                    path: v.path.clone(),
-                    sentence: v.sentence,
-                    label: format!("{}, clean", v.label),
-                });
-                continue;
-            }
-            let db: f64 = snr.parse().with_context(|| format!("--snr {snr}"))?;
-            let sigma = rms / 10f64.powf(db / 20.0);
-            let noisy = v.path.with_extension(format!("snr{snr}.wav"));
-            let mut writer = hound::WavWriter::create(&noisy, spec)
-                .with_context(|| format!("cannot write {}", noisy.display()))?;
-            for &s in &x {
-                let y = (f64::from(s) + sigma * gaussian(&mut rng)).round();
-                writer.write_sample(y.clamp(-32768.0, 32767.0) as i16)?;
+            let (level, path, noisy) = match *snr {
+                "clean" => {
+                    out.push(Variant {
+                        path: v.path.clone(),
+                        sentence: v.sentence,
+                        label: format!("{}, clean", v.label),
+                        speech_s,
+                    });
+                    continue;
+                }
+                // Each voice and rate once, the sentences in turn (the recordings come three sentences at a time).
+                "pink" if i % 3 != (i / 3) % 3 => continue,
+                "pink" => {
+                    let lead = (PINK_LEAD_S * f64::from(RATE)) as usize;
+                    let tail = (PINK_TAIL_S * f64::from(RATE)) as usize;
+                    let mut long = vec![0i16; lead];
+                    long.extend_from_slice(&x);
+                    long.resize(long.len() + tail, 0);
+                    let noise = pink(&mut rng, long.len());
+                    (
+                        PINK_LEVEL.to_owned(),
+                        v.path.with_extension("pink.wav"),
+                        mix(&long, &noise, rms),
+                    )
+                }
+                db => {
+                    let db: f64 = db.parse().with_context(|| format!("--snr {db}"))?;
+                    let white: Vec<f64> = (0..x.len()).map(|_| gaussian(&mut rng)).collect();
+                    (
+                        format!("SNR {db} dB"),
+                        v.path.with_extension(format!("snr{db}.wav")),
+                        mix(&x, &white, rms / 10f64.powf(db / 20.0)),
+                    )
+                }
+            };
+            let mut writer = hound::WavWriter::create(&path, spec)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            for y in noisy {
+                writer.write_sample(y)?;
             }
             writer
                 .finalize()
-                .with_context(|| format!("cannot write {}", noisy.display()))?;
+                .with_context(|| format!("cannot write {}", path.display()))?;
             out.push(Variant {
-                path: noisy,
+                path,
                 sentence: v.sentence,
-                label: format!("{}, SNR {snr} dB", v.label),
+                label: format!("{}, {level}", v.label),
+                speech_s,
             });
         }
     }
     Ok(out)
+}
+
+/// `x` plus `sigma` times `noise`, rounded and clipped to int16.
+fn mix(x: &[i16], noise: &[f64], sigma: f64) -> Vec<i16> {
+    x.iter()
+        .zip(noise)
+        .map(|(&s, &n)| (f64::from(s) + sigma * n).round().clamp(-32768.0, 32767.0) as i16)
+        .collect()
+}
+
+/// `n` samples of pink (1/f) noise of unit RMS: Paul Kellet's refined filter over white noise, like a fan's hum
+/// and rush at once.
+fn pink(rng: &mut impl Rng, n: usize) -> Vec<f64> {
+    let mut b = [0.0f64; 7];
+    let mut out: Vec<f64> = (0..n)
+        .map(|_| {
+            let w = gaussian(rng);
+            b[0] = 0.99886 * b[0] + w * 0.0555179;
+            b[1] = 0.99332 * b[1] + w * 0.0750759;
+            b[2] = 0.96900 * b[2] + w * 0.1538520;
+            b[3] = 0.86650 * b[3] + w * 0.3104856;
+            b[4] = 0.55000 * b[4] + w * 0.5329522;
+            b[5] = -0.7616 * b[5] - w * 0.0168980;
+            let y = b.iter().sum::<f64>() + w * 0.5362;
+            b[6] = w * 0.115926;
+            y
+        })
+        .collect();
+    let rms = (out.iter().map(|v| v * v).sum::<f64>() / n.max(1) as f64).sqrt();
+    out.iter_mut()
+        .for_each(|v| *v /= rms.max(f64::MIN_POSITIVE));
+    out
 }
 
 /// A standard normal sample (Box–Muller).
@@ -280,8 +422,14 @@ fn gaussian(rng: &mut impl Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-/// Replays the manifest once per thread count, against a transcriber started with that many threads.
-fn measure(threads: &[&str], manifest: &Path, n: usize, dir: &Path) -> anyhow::Result<Vec<Row>> {
+/// Replays the manifest once per detector and thread count, against a transcriber started with that many threads.
+fn measure(
+    vads: &[&str],
+    threads: &[&str],
+    manifest: &Path,
+    n: usize,
+    dir: &Path,
+) -> anyhow::Result<Vec<Row>> {
     let logs = dir.join("logs");
     let mut system = System::new("speech", &logs)?;
     system.start("daemon", "blackboardd", &[])?;
@@ -289,13 +437,18 @@ fn measure(threads: &[&str], manifest: &Path, n: usize, dir: &Path) -> anyhow::R
     let listener = listener.to_string_lossy();
     let manifest = manifest.to_string_lossy();
     let mut rows = Vec::new();
-    for t in threads {
-        eprintln!("[bench] transcriber with {t} thread(s): replaying {n} variants in real time…");
+    for (vad, t) in vads
+        .iter()
+        .flat_map(|v| threads.iter().map(move |t| (v, t)))
+    {
+        eprintln!(
+            "[bench] listener --vad {vad}, transcriber with {t} thread(s): replaying {n} variants in real time…"
+        );
         // Its own set, so this transcriber is stopped before the next thread count's starts.
         let mut set = harness::Children::new(&logs)?;
         let transcriber = system.start_in(
             &mut set,
-            &format!("transcriber-{t}"),
+            &format!("transcriber-{vad}-{t}"),
             "transcriber",
             &["--threads", t],
         )?;
@@ -306,12 +459,12 @@ fn measure(threads: &[&str], manifest: &Path, n: usize, dir: &Path) -> anyhow::R
         )?;
         let bench = system.start_in(
             &mut set,
-            &format!("speech-bench-{t}"),
+            &format!("speech-bench-{vad}-{t}"),
             "speech-bench",
-            &["--listener", &listener, &manifest],
+            &["--listener", &listener, "--vad", vad, &manifest],
         )?;
-        // Each recording lasts a few seconds and speech-bench gives up on one after 8 s more.
-        let deadline = Instant::now() + Duration::from_secs(30 * n as u64 + 60);
+        // Each recording lasts a few seconds (a pink one 15) and speech-bench gives up on one after 8 s more.
+        let deadline = Instant::now() + Duration::from_secs(40 * n as u64 + 60);
         let mut results = Vec::new();
         while results.len() < n {
             let Some(line) = system::line_of(&set, bench, deadline)? else {
@@ -326,6 +479,7 @@ fn measure(threads: &[&str], manifest: &Path, n: usize, dir: &Path) -> anyhow::R
             results.push(heard);
         }
         rows.push(Row {
+            vad: (*vad).to_owned(),
             threads: (*t).to_owned(),
             results,
         });
@@ -333,11 +487,19 @@ fn measure(threads: &[&str], manifest: &Path, n: usize, dir: &Path) -> anyhow::R
     Ok(rows)
 }
 
-/// The table, its notes, the misheard variants and the headline figures.
-fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
+/// The table, its notes, the misheard variants and the headline figures; `command_s` gives each variant's
+/// command length by label.
+fn summarise(
+    args: &[String],
+    rows: &[Row],
+    n: usize,
+    command_s: &dyn Fn(&str) -> Option<f64>,
+) -> anyhow::Result<Run> {
     let p50 = |v: &[f64]| stats::quantile(v, 0.5);
+    // The best thread count with the first detector named (the listener's default unless told otherwise).
     let best = rows
         .iter()
+        .filter(|r| r.vad == rows[0].vad)
         .reduce(|best, r| {
             let (b, c) = (
                 p50(&best.times(false, speech_end)),
@@ -353,15 +515,20 @@ fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
     let mut md = format!(
         "{n} variants: espeak-ng voices × rates × the commands \"This is a cup.\", \"What is this?\", \
          \"No, this is a bottle.\" (50 ms between words), padded with 0.3 s of silence, white noise added at each \
-         SNR (`clean`: none). Each file is replayed in real time by `listener`; `transcriber` (its defaults: \
-         Whisper tiny.en q8_0, flash attention, fitted audio_ctx) writes `text`. A variant is correct when its \
+         SNR (`clean`: none; `pink noise`: every third command inside steady pink noise at the level of speech, from \
+         {PINK_LEAD_S} s before it to {PINK_TAIL_S} s after). Each file is replayed in real time by `listener` \
+         with the row's voice-activity detector (`--vad`); `transcriber` (its defaults: Whisper tiny.en q8_0, \
+         flash attention, fitted audio_ctx) writes `text`. A variant is correct when its \
          transcript equals the sentence ignoring case and punctuation. Latency: `text` written − end of speech \
          (audio header `end_ns`, which includes the listener's 0.3 s pause rule, ≈ 0.38 s at 64 ms chunks) and \
          `text` written − utterance written to `audio` (transcription).\n\n"
     );
-    md += "| threads | correct | by SNR | speech end→text p50 / p99 ms | audio write→text p50 / p99 ms \
+    // The thread counts compete; the detectors are compared, not chosen between.
+    let several_threads = rows.iter().any(|r| r.threads != rows[0].threads);
+    md += "| vad | threads | correct | by SNR | pink noise: longest utterance / cut at its end \
+           | speech end→text p50 / p99 ms | audio write→text p50 / p99 ms \
            | 1.2–1.8 s commands (n): speech end→text / audio write→text p50 ms |\n";
-    md += "|---:|---:|---|---:|---:|---:|\n";
+    md += "|---|---:|---:|---|---|---:|---:|---:|\n";
     for r in rows {
         let (end, write) = (r.times(false, speech_end), r.times(false, audio_write));
         let (cmd, cmd_write) = (r.times(true, speech_end), r.times(true, audio_write));
@@ -370,14 +537,19 @@ fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
             .iter()
             .map(|(level, ok, all)| format!("{level} {ok}/{all}"))
             .collect();
-        let mark = if std::ptr::eq(r, best) && rows.len() > 1 {
+        let mark = if std::ptr::eq(r, best) && several_threads {
             " (chosen)"
         } else {
             ""
         };
         let total = r.results.len();
+        let steady = r.steady(command_s).map_or_else(
+            || "-".to_owned(),
+            |p| format!("{:.1} s (cap {CAP_S} s) / {}/{}", p.longest_s, p.cut, p.all),
+        );
         md += &format!(
-            "| {}{mark} | {}/{total} ({:.0} %) | {} | {} / {} | {} / {} | ({}) {} / {} |\n",
+            "| {} | {}{mark} | {}/{total} ({:.0} %) | {} | {steady} | {} / {} | {} / {} | ({}) {} / {} |\n",
+            r.vad,
             r.threads,
             r.correct(),
             100.0 * r.correct() as f64 / total.max(1) as f64,
@@ -396,8 +568,10 @@ fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
          for a 1.5 s command: the last column's second number. The end of speech comes 0.3 s earlier by design \
          (the listener can only know an utterance has ended after the pause rule's 0.3 s of silence, \
          docs/paper.md), so speech end→text cannot be under 300 ms with any transcriber. Percentiles by nearest \
-         rank.\n\nMisheard with {} thread(s):\n\n",
-        best.threads
+         rank. A pink-noise command is cut at its end when it gave one utterance, heard right, whose speech (lead-in \
+         included) is at most {CUT_SLACK_S} s longer than the command; the longest utterance is of all transcribed \
+         there (the cap ends one the noise holds open).\n\nMisheard with --vad {}, {} thread(s):\n\n",
+        best.vad, best.threads
     );
     for r in best.results.iter().filter(|r| !r.correct) {
         md += &format!("- {}: \"{}\" → \"{}\"\n", r.label, r.expected, r.heard);
@@ -409,7 +583,7 @@ fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
     );
     let total = best.results.len().max(1);
     run.figures.push(Figure::plain(
-        format!("correct ({} thread(s))", best.threads),
+        format!("correct (--vad {}, {} thread(s))", best.vad, best.threads),
         100.0 * best.correct() as f64 / total as f64,
         "%",
     ));
@@ -425,6 +599,24 @@ fn summarise(args: &[String], rows: &[Row], n: usize) -> anyhow::Result<Run> {
     if let Some(v) = p50(&best.times(false, speech_end)) {
         run.figures
             .push(Figure::plain("speech end→text p50", v, "ms"));
+    }
+    for r in rows.iter().filter(|r| r.threads == best.threads) {
+        for (level, ok, _) in r.by_snr() {
+            run.figures.push(Figure::plain(
+                format!("{level}: commands right (--vad {})", r.vad),
+                ok as f64,
+                "commands",
+            ));
+        }
+        if let Some(p) = r.steady(command_s) {
+            run.figures.push(Figure::with_goal(
+                format!("pink noise: longest utterance (--vad {})", r.vad),
+                p.longest_s,
+                "s",
+                &format!("< the {CAP_S} s cap"),
+                p.longest_s < CAP_S,
+            ));
+        }
     }
     run.report = md;
     Ok(run)
@@ -450,6 +642,7 @@ mod tests {
             }
             .into(),
             correct,
+            utterances: 1,
             timings: vec![Timing {
                 speech_s,
                 from_speech_end_ms: end_ms,
@@ -460,6 +653,7 @@ mod tests {
 
     fn row(threads: &str, end_ms: f64) -> Row {
         Row {
+            vad: "silero".into(),
             threads: threads.into(),
             results: vec![
                 heard("en-us 145 wpm, clean", true, 1.5, end_ms),
@@ -472,11 +666,11 @@ mod tests {
     #[test]
     fn the_faster_thread_count_is_chosen_and_its_misheard_variants_listed() {
         let rows = [row("1", 700.0), row("2", 600.0)];
-        let run = summarise(&[], &rows, 3).unwrap();
+        let run = summarise(&[], &rows, 3, &|_| None).unwrap();
         let md = &run.report;
-        assert!(md.contains("| 1 | 2/3 (67 %) | clean 2/2, SNR 10 dB 0/1 | 800 / 900 | 420 / 520 | (2) 700 / 320 |"), "{md}");
-        assert!(md.contains("| 2 (chosen) | 2/3 (67 %) |"), "{md}");
-        assert!(md.contains("Misheard with 2 thread(s):\n\n- en-us 145 wpm, SNR 10 dB: \"What is this?\" → \"What in this?\"\n"));
+        assert!(md.contains("| silero | 1 | 2/3 (67 %) | clean 2/2, SNR 10 dB 0/1 | - | 800 / 900 | 420 / 520 | (2) 700 / 320 |"), "{md}");
+        assert!(md.contains("| silero | 2 (chosen) | 2/3 (67 %) |"), "{md}");
+        assert!(md.contains("Misheard with --vad silero, 2 thread(s):\n\n- en-us 145 wpm, SNR 10 dB: \"What is this?\" → \"What in this?\"\n"));
         let goal = run.figures[1].goal.as_ref().unwrap();
         // The 1.2–1.8 s commands of the chosen row: 220 and 320 ms from the write to `audio`; nearest rank 220.
         assert_eq!((run.figures[1].value, goal.met), (220.0, true));
@@ -484,8 +678,39 @@ mod tests {
 
     #[test]
     fn one_thread_count_is_not_marked_chosen() {
-        let run = summarise(&[], &[row("1", 700.0)], 3).unwrap();
-        assert!(run.report.contains("| 1 | 2/3"), "{}", run.report);
+        let run = summarise(&[], &[row("1", 700.0)], 3, &|_| None).unwrap();
+        assert!(run.report.contains("| silero | 1 | 2/3"), "{}", run.report);
         assert!(!run.report.contains("(chosen)"));
+    }
+
+    #[test]
+    fn pink_noise_reports_the_longest_utterance_and_the_commands_cut_at_their_end() {
+        let pink = |label: &str, correct: bool, speech_s: f64, utterances: usize| Heard {
+            utterances,
+            ..heard(&format!("{label}, {PINK_LEVEL}"), correct, speech_s, 700.0)
+        };
+        let mut energy = row("1", 700.0);
+        energy.vad = "energy".into();
+        energy.results.push(pink("en-us 120 wpm", false, 10.0, 2));
+        let mut silero = row("1", 700.0);
+        silero.results.extend([
+            // Cut at its end: the command (1.5 s) and its lead-in.
+            pink("en-us 120 wpm", true, 1.8, 1),
+            // Held open by the noise after it, though heard right.
+            pink("en-gb 145 wpm", true, 3.0, 1),
+        ]);
+        let command_s = |label: &str| label.starts_with("en-").then_some(1.5);
+        let run = summarise(&[], &[silero, energy], 5, &command_s).unwrap();
+        let md = &run.report;
+        assert!(md.contains("| silero | 1 | 4/5 (80 %) | clean 2/2, SNR 10 dB 0/1, pink noise 2/2 | 3.0 s (cap 10 s) / 1/2 |"), "{md}");
+        assert!(md.contains("| energy | 1 | 2/4 (50 %) | clean 2/2, SNR 10 dB 0/1, pink noise 0/1 | 10.0 s (cap 10 s) / 0/1 |"), "{md}");
+        let longest = |vad: &str| {
+            run.figures
+                .iter()
+                .find(|f| f.name == format!("pink noise: longest utterance (--vad {vad})"))
+                .and_then(|f| f.goal.as_ref().map(|g| (f.value, g.met)))
+        };
+        assert_eq!(longest("silero"), Some((3.0, true)));
+        assert_eq!(longest("energy"), Some((10.0, false)));
     }
 }

@@ -26,6 +26,9 @@ struct Args {
     /// The listener binary.
     #[arg(long)]
     listener: PathBuf,
+    /// The listener's voice-activity detector (its `--vad`: silero or energy).
+    #[arg(long, default_value = "silero")]
+    vad: String,
     /// Seconds of silence the listener replays after each file.
     #[arg(long, default_value_t = 0.6)]
     gap: f64,
@@ -73,7 +76,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         let mut utterances: Vec<Utterance> = Vec::new();
         let mut heard: Vec<(String, u64, Option<Utterance>)> = Vec::new();
         let mut child = Command::new(&args.listener)
-            .args(["--source", &format!("wav:{path}"), "--gap"])
+            .args([
+                "--source",
+                &format!("wav:{path}"),
+                "--vad",
+                &args.vad,
+                "--gap",
+            ])
             .arg(args.gap.to_string())
             .env("WHATISTHIS_DOMAIN", domain.name())
             .stdin(Stdio::null())
