@@ -168,3 +168,23 @@ fn a_corrupt_model_is_a_load_error_naming_fetch_models() {
     assert!(matches!(err, SileroError::ModelLoad { .. }), "{err:?}");
     assert!(err.to_string().contains("scripts/fetch-models"), "{err}");
 }
+
+#[test]
+fn a_comma_does_not_split_a_command_wherever_the_chunks_fall() {
+    let dir = tempfile::tempdir().unwrap();
+    let (name, text, voice) = common::COMMANDS[2];
+    let clean = read(&common::utterance(dir.path(), name, text, voice));
+    // The stream's chunks and windows fall anywhere in a recording; try a window's worth of offsets.
+    for offset in (0..1024).step_by(128) {
+        let mut x = vec![0i16; 16_000 + offset];
+        x.extend_from_slice(&clean);
+        x.extend(std::iter::repeat_n(0i16, 24_000));
+        let cut = segment(&x);
+        assert_eq!(
+            cut.len(),
+            1,
+            "{text:?} at offset {offset}: {} utterances",
+            cut.len()
+        );
+    }
+}

@@ -25,6 +25,12 @@ pub const WINDOW: usize = 512;
 const CONTEXT: usize = 64;
 /// Floats in the recurrent state (`[2, 1, 128]`).
 const STATE_LEN: usize = 2 * 128;
+/// Windows still counted as speech after the model's speech ends (64 ms). Silero's own segments are padded by
+/// 30 ms at each end (`speech_pad_ms`), which bridges 60 ms of every gap; a stream cannot pad a start it has not
+/// heard yet, so the end carries both. The model's probability falls within one window at a word's end and rises
+/// a window late on a soft onset ("th"), so without the pad a comma's pause ("No, this is …") reaches the
+/// pause rule's 0.38 s where the energy rule's does not.
+const PAD_WINDOWS: u32 = 2;
 
 /// The model used when none is named: the cache's `models/silero_vad.onnx`.
 pub fn default_model() -> PathBuf {
@@ -87,6 +93,8 @@ pub struct SileroDetector {
     /// Samples of the stream not yet making a whole window.
     pending: Vec<f32>,
     speaking: bool,
+    /// Windows of [`PAD_WINDOWS`] left since speech ended.
+    pad_left: u32,
     last_probability: f32,
     failures: u64,
 }
@@ -123,6 +131,7 @@ impl SileroDetector {
             input: vec![0.0; CONTEXT + WINDOW],
             pending: Vec::with_capacity(2 * WINDOW),
             speaking: false,
+            pad_left: 0,
             last_probability: 0.0,
             failures: 0,
         };
@@ -138,6 +147,7 @@ impl SileroDetector {
         self.input.fill(0.0);
         self.pending.clear();
         self.speaking = false;
+        self.pad_left = 0;
         self.last_probability = 0.0;
     }
 
@@ -183,7 +193,8 @@ impl SileroDetector {
         Ok(probability)
     }
 
-    /// Runs one whole window from `pending` and moves the hysteresis; returns whether it ends in speech.
+    /// Runs one whole window from `pending` and moves the hysteresis; returns whether the window is speech: while
+    /// speech is on, and for [`PAD_WINDOWS`] windows after it ends.
     fn next_window(&mut self) -> bool {
         self.input.copy_within(WINDOW.., 0);
         self.input[CONTEXT..].copy_from_slice(&self.pending[..WINDOW]);
@@ -207,7 +218,15 @@ impl SileroDetector {
                 self.speaking = false;
             }
         }
-        self.speaking
+        if self.speaking {
+            self.pad_left = PAD_WINDOWS;
+            true
+        } else if self.pad_left > 0 {
+            self.pad_left -= 1;
+            true
+        } else {
+            false
+        }
     }
 }
 
