@@ -2,6 +2,8 @@
 //! `audio` zero-copy, at priority 1.0 — so the controller's priority-2.0 guard keeps the robot from hearing itself.
 //! As soon as an utterance's pause begins it also offers the speech so far on `audio/candidate`, so the
 //! transcriber can start while the pause is confirmed (docs/ARCHITECTURE.md, "Answering sooner").
+//! Silence is what Silero VAD does not call speech (`--vad energy`: the paper's RMS rule instead), so noise at the
+//! level of a voice neither cuts a command apart nor holds it open (docs/ARCHITECTURE.md, "Hearing in noise").
 
 mod echo;
 
