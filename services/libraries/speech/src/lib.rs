@@ -6,6 +6,7 @@
 //!   `wav:PATH[,PATH...]` (files replayed in real time with silence between them) or `media:PATH[,PATH...]`
 //!   (the same for any audio or video file, decoded by ffmpeg — [`media`]), as one chunk stream;
 //! - [`transcriber`]: Whisper (whisper-rs, ggml models, tiny.en by default) tuned for short commands;
+//! - [`wer`]: word error rate of a transcript, numbers in words and digits alike;
 //! - [`voice`]: the robot's voice, espeak-ng played on the default output device or a declared fallback.
 //!
 //! A listener agent is [`source::open`] then [`vad::Segmenter::push`] on each chunk, writing every utterance
@@ -40,3 +41,4 @@ pub mod transcriber;
 pub mod vad;
 pub mod voice;
 pub mod wav;
+pub mod wer;

@@ -1,27 +1,33 @@
 //! Whisper transcription of one utterance at a time, tuned for short spoken commands.
 //!
 //! Whisper's encoder is built for 30-second windows (1500 encoder positions, 50 per second of audio). A command
-//! lasts about 1.5 s, so by default the encoder runs on only as many positions as the utterance needs plus a
-//! margin (`audio_ctx`), which is where most of the time goes otherwise. Decoding is greedy, single segment,
-//! without timestamps or temperature fallback, in English. Every call is independent (no context carried from
-//! the previous utterance: commands are unrelated sentences).
+//! lasts about 1.5 s, so by default the encoder runs on the positions the utterance needs plus a margin of 5 s
+//! (`audio_ctx`), which is where most of the time goes otherwise; measured on real speech, shorter margins
+//! (1–4 s) lose words unpredictably, 4.5–10 s are as accurate as the full window or better. Decoding is greedy,
+//! single segment, with timestamp tokens (without them the decoder loses the ends of sentences) and without
+//! temperature fallback, in English; a logits filter ends the decoder when its text starts repeating (see
+//! `decoding`) and the repetition is dropped. Every call is independent (no context carried from the previous
+//! utterance: commands are unrelated sentences). [`TranscriberConfig::whisper_defaults`] is whisper.cpp with
+//! its own settings, the reference these are measured against (`scripts/bench speech --data DIR`).
 //!
 //! Loading validates the model file's layout before whisper.cpp reads it (see `model_file`), because
 //! whisper.cpp trusts the sizes in the file and aborts the process on nonsense. whisper.cpp's own log lines are
 //! routed into `tracing` (target `whisper_rs`), so they follow the caller's log filter.
 
+mod decoding;
 mod model_file;
+mod text;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use whisper_rs::{
-    FullParams, SamplingStrategy, WhisperContext, WhisperContextParameters, WhisperState,
-};
+use whisper_rs::{WhisperContext, WhisperContextParameters, WhisperState};
 
+pub use decoding::Decoding;
 pub use model_file::ModelInfo;
 
 use crate::wav::SAMPLE_RATE;
+use text::{collapse_repetition, strip_annotations, text_of};
 
 /// The default model file name inside the project's model directory: Whisper tiny.en with its weight matrices in
 /// q8_0 (`scripts/fetch-models` makes it from the f16 `ggml-tiny.en.bin`). The decoder reads every weight once per
@@ -89,6 +95,25 @@ pub struct TranscriberConfig {
     pub min_peak_rms: f64,
     /// Beam width of the decoder; 1 decodes greedily.
     pub beam_size: u32,
+    /// How the decoder runs (see [`Decoding`]).
+    pub decoding: Decoding,
+}
+
+impl TranscriberConfig {
+    /// whisper.cpp with its own defaults (full 30-second window, no flash attention, greedy best of 5 with
+    /// temperature fallback, timestamps) on `model`: the reference for the project's settings.
+    pub fn whisper_defaults(model: PathBuf) -> Self {
+        Self {
+            model,
+            audio_ctx: AudioContext::Full,
+            flash_attn: false,
+            decoding: Decoding {
+                whisper_defaults: true,
+                ..Decoding::default()
+            },
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for TranscriberConfig {
@@ -96,12 +121,13 @@ impl Default for TranscriberConfig {
         Self {
             model: default_model_path(),
             threads: 1,
-            audio_ctx: AudioContext::Fitted { margin: 64 },
+            audio_ctx: AudioContext::Fitted { margin: 256 },
             language: "en".to_owned(),
             min_audio_s: 0.15,
             flash_attn: true,
             min_peak_rms: 100.0,
             beam_size: 1,
+            decoding: Decoding::default(),
         }
     }
 }
@@ -158,6 +184,8 @@ pub struct Transcript {
     pub elapsed: Duration,
     /// Encoder positions used.
     pub audio_ctx: i32,
+    /// Text tokens the decoder wrote, a loop it was stopped in included.
+    pub tokens: usize,
 }
 
 /// A loaded Whisper model with its working state, ready for one utterance after another.
@@ -165,8 +193,8 @@ pub struct Transcriber {
     config: TranscriberConfig,
     info: ModelInfo,
     state: WhisperState,
-    /// Kept so the model outlives the state on every whisper-rs version.
-    _context: WhisperContext,
+    /// The model; also kept so that it outlives the state on every whisper-rs version.
+    context: WhisperContext,
 }
 
 debug_fields!(Transcriber: config, info);
@@ -231,7 +259,7 @@ impl Transcriber {
             config,
             info,
             state,
-            _context: context,
+            context,
         })
     }
 
@@ -265,50 +293,29 @@ impl Transcriber {
             .config
             .audio_ctx
             .positions(samples.len(), self.info.n_audio_ctx);
-        let strategy = if self.config.beam_size > 1 {
-            SamplingStrategy::BeamSearch {
-                beam_size: self.config.beam_size as i32,
-                patience: -1.0,
-            }
-        } else {
-            SamplingStrategy::Greedy { best_of: 1 }
-        };
-        let mut params = FullParams::new(strategy);
-        params.set_n_threads(self.config.threads as i32);
-        params.set_language(Some(&self.config.language));
-        params.set_translate(false);
-        params.set_no_context(true);
-        params.set_single_segment(true);
-        params.set_no_timestamps(true);
-        params.set_audio_ctx(audio_ctx);
-        // With a shortened window the decoder sometimes never emits end-of-text and repeats the sentence; a
-        // command never needs more tokens than this, so the loop ends early and is collapsed below.
-        params.set_max_tokens(max_tokens(audio_s));
-        // One decoding pass: the temperature fallback re-decodes and would double the time on hard inputs.
-        params.set_temperature(0.0);
-        params.set_temperature_inc(0.0);
-        params.set_suppress_nst(true);
-        params.set_print_special(false);
-        params.set_print_progress(false);
-        params.set_print_realtime(false);
-        params.set_print_timestamps(false);
+        let params = decoding::params(
+            self.config.decoding,
+            self.config.beam_size,
+            self.config.threads,
+            &self.config.language,
+            audio_ctx,
+            audio_s,
+        );
         self.state
             .full(params, &pcm)
             .map_err(|e| TranscribeError::Whisper {
                 stage: "running the model",
                 reason: e.to_string(),
             })?;
-        let mut text = String::new();
-        for segment in self.state.as_iter() {
-            let piece = segment
-                .to_str_lossy()
-                .map_err(|e| TranscribeError::Whisper {
-                    stage: "reading the text",
-                    reason: e.to_string(),
-                })?;
-            text.push_str(&piece);
-        }
-        let text = collapse_repetition(&strip_annotations(&text));
+        let tokens = self.text_tokens()?;
+        let text = if self.config.decoding.whisper_defaults {
+            // The reference: whisper.cpp's text as it is.
+            strip_annotations(&text_of(&tokens))
+        } else {
+            let ids: Vec<i32> = tokens.iter().map(|(id, _)| *id).collect();
+            let kept = &tokens[..ids.len() - decoding::repeated_tail(&ids)];
+            collapse_repetition(&strip_annotations(&text_of(kept)))
+        };
         let elapsed = started.elapsed();
         if text.is_empty() {
             tracing::debug!(audio_s, "no speech in the utterance");
@@ -319,7 +326,33 @@ impl Transcriber {
             audio_s,
             elapsed,
             audio_ctx,
+            tokens: tokens.len(),
         }))
+    }
+}
+
+impl Transcriber {
+    /// The text tokens of every segment (ids and bytes), without timestamps and other special tokens.
+    fn text_tokens(&self) -> Result<Vec<(i32, Vec<u8>)>, TranscribeError> {
+        let eot = self.context.token_eot();
+        let mut tokens = Vec::new();
+        for segment in self.state.as_iter() {
+            for i in 0..segment.n_tokens() {
+                let Some(token) = segment.get_token(i) else {
+                    continue;
+                };
+                let id = token.token_id();
+                if id >= eot {
+                    continue;
+                }
+                let bytes = token.to_bytes().map_err(|e| TranscribeError::Whisper {
+                    stage: "reading the tokens",
+                    reason: e.to_string(),
+                })?;
+                tokens.push((id, bytes.to_vec()));
+            }
+        }
+        Ok(tokens)
     }
 }
 
@@ -360,53 +393,6 @@ fn peak_rms(samples: &[i16]) -> f64 {
         .chunks(1024)
         .map(crate::vad::rms)
         .fold(0.0, f64::max)
-}
-
-/// Token budget for `audio_s` seconds: fast speech is about 4 tokens per second, punctuation included.
-fn max_tokens(audio_s: f64) -> i32 {
-    ((audio_s * 6.0).ceil() as i32 + 10).min(224)
-}
-
-/// Reduces a decoder loop ("What is this? What is this? What is") to its first period.
-///
-/// Words are compared without case and punctuation; the text is a loop when some prefix of at most half the
-/// words, repeated, reproduces every following word (the last repetition may be cut short).
-fn collapse_repetition(text: &str) -> String {
-    let words: Vec<&str> = text.split_whitespace().collect();
-    let key = |w: &str| -> String {
-        w.chars()
-            .filter(|c| c.is_alphanumeric())
-            .flat_map(char::to_lowercase)
-            .collect()
-    };
-    let keys: Vec<String> = words.iter().map(|w| key(w)).collect();
-    for period in 1..=keys.len() / 2 {
-        if (period..keys.len()).all(|i| keys[i] == keys[i % period]) {
-            let kept = words[..period].join(" ");
-            tracing::debug!(original = text, kept, "collapsed a repeating transcript");
-            return kept;
-        }
-    }
-    text.to_owned()
-}
-
-/// Removes Whisper's non-speech annotations (`[BLANK_AUDIO]`, `(music)`, `*coughs*`) and trims.
-fn strip_annotations(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    let mut closing: Option<char> = None;
-    for c in text.chars() {
-        match closing {
-            Some(end) if c == end => closing = None,
-            Some(_) => {}
-            None => match c {
-                '[' => closing = Some(']'),
-                '(' => closing = Some(')'),
-                '*' => closing = Some('*'),
-                _ => out.push(c),
-            },
-        }
-    }
-    out.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 #[cfg(test)]
@@ -456,13 +442,14 @@ mod tests {
             "This is a cup"
         );
         assert_eq!(collapse_repetition("This is a cup."), "This is a cup.");
-        assert_eq!(collapse_repetition("no no"), "no");
+        assert_eq!(collapse_repetition("no no"), "no no");
+        assert_eq!(collapse_repetition("Bye bye bye."), "Bye bye bye.");
+        assert_eq!(collapse_repetition("no no no no"), "no");
         assert_eq!(
             collapse_repetition("This is a bottle, a bottle"),
             "This is a bottle, a bottle"
         );
         assert_eq!(collapse_repetition(""), "");
-        assert!(max_tokens(1.5) >= 15 && max_tokens(100.0) == 224);
     }
 
     #[test]

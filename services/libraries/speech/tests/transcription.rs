@@ -5,24 +5,12 @@ mod common;
 
 use speech::source::{self, SourceOptions, SourceSpec};
 use speech::transcriber::normalize;
-use speech::transcriber::{Transcriber, TranscriberConfig};
 use speech::vad::{Segmenter, SegmenterConfig};
-
-fn transcriber() -> Transcriber {
-    let config = TranscriberConfig {
-        model: common::model(),
-        ..TranscriberConfig::default()
-    };
-    match Transcriber::load(config) {
-        Ok(t) => t,
-        Err(e) => panic!("{e}"),
-    }
-}
 
 #[test]
 fn commands_are_transcribed() {
     let dir = tempfile::tempdir().unwrap();
-    let mut t = transcriber();
+    let mut t = common::transcriber();
     for (name, text, voice) in common::COMMANDS {
         let wav = common::utterance(dir.path(), name, text, voice);
         let samples = speech::wav::load(&wav).unwrap();
@@ -89,7 +77,7 @@ fn segments_into_the_commands(src: &mut dyn source::AudioSource, each: &str) {
         utterances.extend(seg.push(&chunk));
     }
     assert_eq!(utterances.len(), 3, "one utterance per {each}");
-    let mut t = transcriber();
+    let mut t = common::transcriber();
     for (u, (name, text, _)) in utterances.iter().zip(common::COMMANDS) {
         let got = t
             .transcribe(&u.samples)
@@ -101,7 +89,7 @@ fn segments_into_the_commands(src: &mut dyn source::AudioSource, each: &str) {
 
 #[test]
 fn silence_and_tiny_audio_give_no_text() {
-    let mut t = transcriber();
+    let mut t = common::transcriber();
     assert!(t.transcribe(&[]).unwrap().is_none());
     assert!(t.transcribe(&[0i16; 800]).unwrap().is_none());
     // Two seconds of near-silence: Whisper would hear "you" in it.

@@ -3,8 +3,11 @@
 //!
 //! Output: one line per file, `PATH<TAB>TRANSCRIPT` (empty transcript when Whisper heard no speech), or with
 //! `--json` one JSON object per line with timings. A file that cannot be read is reported on stderr by name and
-//! makes the exit status non-zero; the other files are still transcribed. This tool must never write anything
-//! but its report.
+//! makes the exit status non-zero; the other files are still transcribed. With `--data DIR` it transcribes a
+//! speech set (`DIR/clips.tsv`) and prints each clip's reference, transcript, word errors and time, then the
+//! set's word error rate (`speech::wer`); `--defaults` runs whisper.cpp with its own defaults on the same model
+//! instead, the reference the project's settings are measured against. This tool must never write anything but
+//! its report.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -13,6 +16,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use speech::transcriber::{AudioContext, Transcriber, TranscriberConfig};
+use speech::wer::WordErrors;
 
 /// Print the Whisper transcript of each wav file (16 kHz 16-bit PCM mono or stereo) or other audio/video file.
 #[derive(Debug, Parser)]
@@ -25,7 +29,7 @@ struct Args {
     #[arg(long, default_value_t = 1)]
     threads: u32,
     /// Encoder positions beyond the audio's length (50 = 1 s); `full` runs the whole 30-second window.
-    #[arg(long, default_value = "64")]
+    #[arg(long, default_value = "256")]
     audio_ctx_margin: String,
     /// Decoder beam width (1: greedy).
     #[arg(long, default_value_t = 1)]
@@ -33,12 +37,32 @@ struct Args {
     /// Do not use whisper.cpp's flash attention (on by default).
     #[arg(long)]
     no_flash_attn: bool,
-    /// One JSON object per line: path, text, audio seconds, wall and CPU seconds of the transcription.
+    /// Decode without timestamp tokens (the project decodes with them).
+    #[arg(long)]
+    no_timestamps: bool,
+    /// Re-decode at higher temperatures when the result looks wrong (whisper.cpp's fallback; off by default).
+    #[arg(long)]
+    fallback: bool,
+    /// Do not stop the decoder when its text starts repeating.
+    #[arg(long)]
+    no_stop_loops: bool,
+    /// Cap the decoder at 6 tokens per second of audio + 10.
+    #[arg(long)]
+    token_cap: bool,
+    /// Run whisper.cpp with its own defaults (full window, no flash attention, greedy best of 5, temperature
+    /// fallback, timestamps) on the same model: the reference. The settings above are then ignored.
+    #[arg(long)]
+    defaults: bool,
+    /// One JSON object per line: path, text, audio seconds, wall and CPU seconds of the transcription (with
+    /// `--data`, also the reference and the word errors, and a last line with the total).
     #[arg(long)]
     json: bool,
+    /// A speech set to score: a folder with clips.tsv (columns `file` and `text`, tab-separated, a header row).
+    #[arg(long, value_name = "DIR", conflicts_with = "wavs")]
+    data: Option<PathBuf>,
     /// Wav files (16 kHz 16-bit PCM, read strictly), or any other audio or video file (its sound decoded by
     /// ffmpeg to 16 kHz mono).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "data")]
     wavs: Vec<PathBuf>,
 }
 
@@ -70,19 +94,38 @@ fn run(args: Args) -> anyhow::Result<bool> {
             })?,
         },
     };
-    let mut config = TranscriberConfig {
-        threads: args.threads,
-        audio_ctx,
-        flash_attn: !args.no_flash_attn,
-        beam_size: args.beam,
-        ..TranscriberConfig::default()
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(speech::transcriber::default_model_path);
+    let config = if args.defaults {
+        TranscriberConfig {
+            threads: args.threads,
+            ..TranscriberConfig::whisper_defaults(model)
+        }
+    } else {
+        TranscriberConfig {
+            model,
+            threads: args.threads,
+            audio_ctx,
+            flash_attn: !args.no_flash_attn,
+            beam_size: args.beam,
+            decoding: speech::transcriber::Decoding {
+                whisper_defaults: false,
+                timestamps: !args.no_timestamps,
+                temperature_fallback: args.fallback,
+                stop_loops: !args.no_stop_loops,
+                token_cap: args.token_cap,
+            },
+            ..TranscriberConfig::default()
+        }
     };
-    if let Some(model) = args.model {
-        config.model = model;
-    }
     let load_started = std::time::Instant::now();
     let mut transcriber = Transcriber::load(config)?;
     let load_s = load_started.elapsed().as_secs_f64();
+    if let Some(dir) = &args.data {
+        return score(&mut transcriber, dir, args.json);
+    }
     let mut all_ok = true;
     let mut stdout = std::io::stdout().lock();
     for path in &args.wavs {
@@ -117,6 +160,75 @@ fn run(args: Args) -> anyhow::Result<bool> {
                 eprintln!("transcribe: {e:#}");
             }
         }
+    }
+    Ok(all_ok)
+}
+
+/// Transcribes the speech set in `dir` and prints each clip's word errors and the total; `Ok(false)` when some
+/// clip could not be transcribed (it is left out of the total).
+fn score(transcriber: &mut Transcriber, dir: &std::path::Path, json: bool) -> anyhow::Result<bool> {
+    let clips = speech::wer::read_clips(dir)?;
+    let mut stdout = std::io::stdout().lock();
+    let mut total = WordErrors::default();
+    let mut times_ms = Vec::new();
+    let mut all_ok = true;
+    for clip in &clips {
+        let result = load(&clip.path).and_then(|samples| {
+            let started = std::time::Instant::now();
+            let transcript = transcriber
+                .transcribe(&samples)
+                .with_context(|| clip.path.display().to_string())?;
+            Ok((transcript, started.elapsed()))
+        });
+        let (transcript, elapsed) = match result {
+            Ok(r) => r,
+            Err(e) => {
+                all_ok = false;
+                eprintln!("transcribe: {e:#}");
+                continue;
+            }
+        };
+        let text = transcript.as_ref().map_or("", |t| t.text.as_str());
+        let errors = WordErrors::of(&clip.text, text);
+        total += errors;
+        let ms = elapsed.as_secs_f64() * 1e3;
+        times_ms.push(ms);
+        let file = clip
+            .path
+            .file_name()
+            .map_or_else(String::new, |f| f.to_string_lossy().into_owned());
+        if json {
+            let line = serde_json::json!({
+                "file": file,
+                "reference": clip.text,
+                "text": text,
+                "errors": errors.errors,
+                "words": errors.words,
+                "transcribe_ms": ms,
+                "audio_ctx": transcript.as_ref().map(|t| t.audio_ctx),
+            });
+            writeln!(stdout, "{line}")?;
+        } else {
+            writeln!(stdout, "{file}\t{errors}\t{ms:.0} ms")?;
+            writeln!(stdout, "  said:  {}", clip.text)?;
+            writeln!(stdout, "  heard: {text}")?;
+        }
+    }
+    times_ms.sort_by(f64::total_cmp);
+    let median = times_ms.get(times_ms.len() / 2).copied().unwrap_or(0.0);
+    let sum: f64 = times_ms.iter().sum();
+    if json {
+        let line = serde_json::json!({
+            "total": {"clips": times_ms.len(), "errors": total.errors, "words": total.words,
+                      "wer": total.rate(), "median_ms": median, "sum_ms": sum},
+        });
+        writeln!(stdout, "{line}")?;
+    } else {
+        writeln!(
+            stdout,
+            "total\t{total}\t{} clips, median {median:.0} ms, sum {sum:.0} ms",
+            times_ms.len()
+        )?;
     }
     Ok(all_ok)
 }

@@ -61,3 +61,15 @@ pub fn model() -> PathBuf {
     );
     path
 }
+
+/// The project's transcriber (default settings) on [`model`].
+pub fn transcriber() -> speech::transcriber::Transcriber {
+    let config = speech::transcriber::TranscriberConfig {
+        model: model(),
+        ..speech::transcriber::TranscriberConfig::default()
+    };
+    match speech::transcriber::Transcriber::load(config) {
+        Ok(t) => t,
+        Err(e) => panic!("{e}"),
+    }
+}

@@ -7,6 +7,7 @@ pub mod e2e;
 pub mod memory;
 pub mod perception;
 pub mod speech;
+mod speech_real;
 mod system;
 pub mod viewer;
 

@@ -4,7 +4,9 @@
 //! `speech-bench`, transcriber), for each voice-activity detector and whisper.cpp thread count given; the table
 //! marks the thread count with the lower p50. The `pink` level is a steady fan-like noise at the level of speech
 //! around a command and outlasting the listener's cap: the table says, per detector, the longest utterance it
-//! held against the cap and how many commands were still cut at their end.
+//! held against the cap and how many commands were still cut at their end. With `--data DIR` (real recordings
+//! and their `clips.tsv`) it adds their word error rate beside whisper.cpp's defaults (`speech_real`);
+//! `--real-only` measures just that.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -20,6 +22,9 @@ use crate::record::{Figure, Run};
 
 /// The commands said, as in the scenarios.
 const SENTENCES: [&str; 3] = ["This is a cup.", "What is this?", "No, this is a bottle."];
+
+/// The benchmark's title.
+const TITLE: &str = "Speech accuracy and latency";
 
 /// Seconds of silence around each recording.
 const PAD_S: f64 = 0.3;
@@ -63,6 +68,13 @@ struct Options {
     /// The listener's voice-activity detectors to compare (`silero`, `energy`).
     #[arg(long = "vad", default_value = "silero energy")]
     vads: String,
+    /// A folder of real recordings with clips.tsv: adds their word error rate, beside whisper.cpp's defaults
+    /// (see `speech_real`).
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Measure only the real recordings of `--data`.
+    #[arg(long, requires = "data")]
+    real_only: bool,
 }
 
 /// One recording to replay.
@@ -188,6 +200,11 @@ fn audio_write(t: &Timing) -> f64 {
 /// Runs the benchmark.
 pub fn run(args: &[String]) -> anyhow::Result<Run> {
     let opts = Options::try_parse_from(super::argv("bench speech", args))?;
+    if opts.real_only {
+        let mut run = Run::begin("speech", TITLE, crate::repo::command_line("speech", args));
+        super::speech_real::append(&mut run, opts.data.as_deref())?;
+        return Ok(run);
+    }
     let threads: Vec<&str> = opts.threads.split_whitespace().collect();
     anyhow::ensure!(!threads.is_empty(), "--threads names no thread count");
     for t in &threads {
@@ -235,9 +252,11 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
         .iter()
         .map(|v| (v.label.clone(), v.speech_s))
         .collect();
-    summarise(args, &rows, variants.len(), &|label| {
+    let mut run = summarise(args, &rows, variants.len(), &|label| {
         lengths.get(label).copied()
-    })
+    })?;
+    super::speech_real::append(&mut run, opts.data.as_deref())?;
+    Ok(run)
 }
 
 /// Fails naming the package when `program` cannot be run.
@@ -576,11 +595,7 @@ fn summarise(
     for r in best.results.iter().filter(|r| !r.correct) {
         md += &format!("- {}: \"{}\" → \"{}\"\n", r.label, r.expected, r.heard);
     }
-    let mut run = Run::begin(
-        "speech",
-        "Speech accuracy and latency",
-        crate::repo::command_line("speech", args),
-    );
+    let mut run = Run::begin("speech", TITLE, crate::repo::command_line("speech", args));
     let total = best.results.len().max(1);
     run.figures.push(Figure::plain(
         format!("correct (--vad {}, {} thread(s))", best.vad, best.threads),
