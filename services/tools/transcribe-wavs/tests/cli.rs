@@ -124,3 +124,44 @@ fn missing_wav_and_no_arguments() {
     let none = transcribe(&[]);
     assert!(!none.status.success());
 }
+
+#[test]
+fn a_speech_set_is_scored_with_the_project_and_the_reference() {
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let good = cup(dir.path());
+    let file = good.file_name().unwrap().to_string_lossy().into_owned();
+    // The second clip's reference is not what is said: two of its four words are wrong.
+    let tsv = format!("file\ttext\n{file}\tThis is a cup.\n{file}\tThis was the cup.\n");
+    std::fs::write(dir.path().join("clips.tsv"), tsv).unwrap();
+    for extra in [None, Some("--defaults")] {
+        let mut args = vec![
+            "--model".as_ref(),
+            model.as_os_str(),
+            "--data".as_ref(),
+            dir.path().as_os_str(),
+        ];
+        args.extend(extra.map(std::ffi::OsStr::new));
+        let out = transcribe(&args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{extra:?}: {stdout}");
+        assert!(stdout.contains("  said:  This was the cup."), "{stdout}");
+        let total = stdout.lines().last().unwrap_or_default();
+        assert!(
+            total.starts_with("total\t25.0 % (2/8)"),
+            "{extra:?}: {stdout}"
+        );
+    }
+    let missing = transcribe(&[
+        "--model".as_ref(),
+        model.as_os_str(),
+        "--data".as_ref(),
+        dir.path().join("none").as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(!missing.status.success());
+    assert!(
+        stderr.contains("clips.tsv") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+}
