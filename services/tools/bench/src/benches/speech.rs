@@ -150,12 +150,12 @@ impl Row {
             .flat_map(|r| &r.timings)
             .map(|t| t.speech_s)
             .fold(0.0, f64::max);
-        // Cut at its end: one utterance, transcribed right, whose speech is the command's (not the noise after it).
+        // Cut at its end: one utterance whose speech is the command's, not the noise after it (whether Whisper
+        // then heard it right is the accuracy column's).
         let cut = pink
             .iter()
             .filter(|r| {
-                r.correct
-                    && r.utterances == 1
+                r.utterances == 1
                     && command_s(&r.label).is_some_and(|c| {
                         r.timings
                             .first()
@@ -587,7 +587,7 @@ fn summarise(
          for a 1.5 s command: the last column's second number. The end of speech comes 0.3 s earlier by design \
          (the listener can only know an utterance has ended after the pause rule's 0.3 s of silence, \
          docs/paper.md), so speech end→text cannot be under 300 ms with any transcriber. Percentiles by nearest \
-         rank. A pink-noise command is cut at its end when it gave one utterance, heard right, whose speech (lead-in \
+         rank. A pink-noise command is cut at its end when it gave one utterance whose speech (lead-in \
          included) is at most {CUT_SLACK_S} s longer than the command; the longest utterance is of all transcribed \
          there (the cap ends one the noise holds open).\n\nMisheard with --vad {}, {} thread(s):\n\n",
         best.vad, best.threads
@@ -713,11 +713,13 @@ mod tests {
             pink("en-us 120 wpm", true, 1.8, 1),
             // Held open by the noise after it, though heard right.
             pink("en-gb 145 wpm", true, 3.0, 1),
+            // Cut at its end, though misheard.
+            pink("en-gb 170 wpm", false, 1.7, 1),
         ]);
         let command_s = |label: &str| label.starts_with("en-").then_some(1.5);
         let run = summarise(&[], &[silero, energy], 5, &command_s).unwrap();
         let md = &run.report;
-        assert!(md.contains("| silero | 1 | 4/5 (80 %) | clean 2/2, SNR 10 dB 0/1, pink noise 2/2 | 3.0 s (cap 10 s) / 1/2 |"), "{md}");
+        assert!(md.contains("| silero | 1 | 4/6 (67 %) | clean 2/2, SNR 10 dB 0/1, pink noise 2/3 | 3.0 s (cap 10 s) / 2/3 |"), "{md}");
         assert!(md.contains("| energy | 1 | 2/4 (50 %) | clean 2/2, SNR 10 dB 0/1, pink noise 0/1 | 10.0 s (cap 10 s) / 0/1 |"), "{md}");
         let longest = |vad: &str| {
             run.figures
