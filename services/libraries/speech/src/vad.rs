@@ -372,11 +372,18 @@ impl Segmenter {
     }
 
     /// The phrase so far as a new candidate (the frames stay: the phrase goes on).
+    ///
+    /// It is padded with silence to the length the utterance will have if the pause is confirmed: Whisper's
+    /// encoder window follows the length, and a shorter tail alone changes what it hears ("motorcycle" →
+    /// "motor cycle").
     fn offer(&mut self) -> Utterance {
         self.last_candidate = self.last_candidate.wrapping_add(1).max(1);
         self.offered = self.last_candidate;
+        let missing = self.counts.non_speaking.saturating_sub(self.pause_count);
+        let mut samples: Vec<i16> = self.frames.iter().flatten().copied().collect();
+        samples.resize(samples.len() + missing * self.config.chunk_samples, 0);
         Utterance {
-            samples: self.frames.iter().flatten().copied().collect(),
+            samples,
             start_sample: self.frames_start,
             speech_end_sample: self.last_loud_end,
             truncated: false,
@@ -558,9 +565,8 @@ mod tests {
             (c.start_sample, c.speech_end_sample),
             (u.start_sample, u.speech_end_sample)
         );
-        // The candidate is the utterance less the rest of the kept pause.
-        assert!(u.samples.starts_with(&c.samples));
-        assert_eq!(u.samples.len() - c.samples.len(), 4 * 1024);
+        // The candidate is the utterance with the rest of its kept pause as silence: here, the same sound.
+        assert_eq!(c.samples, u.samples);
     }
 
     #[test]
