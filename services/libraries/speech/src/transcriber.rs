@@ -418,38 +418,34 @@ mod tests {
 
     #[test]
     fn annotations_are_removed() {
-        assert_eq!(strip_annotations(" [BLANK_AUDIO]"), "");
-        assert_eq!(strip_annotations(" (wind blowing) "), "");
-        assert_eq!(strip_annotations(" This is a cup."), "This is a cup.");
-        assert_eq!(
-            strip_annotations("What [inaudible] is this?"),
-            "What is this?"
-        );
-        assert_eq!(
-            strip_annotations("*coughs* No, this is a bottle."),
-            "No, this is a bottle."
-        );
+        for (heard, kept) in [
+            (" [BLANK_AUDIO]", ""),
+            (" (wind blowing) ", ""),
+            (" This is a cup.", "This is a cup."),
+            ("What [inaudible] is this?", "What is this?"),
+            ("*coughs* No, this is a bottle.", "No, this is a bottle."),
+        ] {
+            assert_eq!(strip_annotations(heard), kept, "{heard:?}");
+        }
     }
 
     #[test]
     fn repetition_loops_are_collapsed() {
-        assert_eq!(
-            collapse_repetition("What is this? What is this? What is this? What"),
-            "What is this?"
-        );
-        assert_eq!(
-            collapse_repetition("This is a cup this is a cup this is a"),
-            "This is a cup"
-        );
-        assert_eq!(collapse_repetition("This is a cup."), "This is a cup.");
-        assert_eq!(collapse_repetition("no no"), "no no");
-        assert_eq!(collapse_repetition("Bye bye bye."), "Bye bye bye.");
-        assert_eq!(collapse_repetition("no no no no"), "no");
-        assert_eq!(
-            collapse_repetition("This is a bottle, a bottle"),
-            "This is a bottle, a bottle"
-        );
-        assert_eq!(collapse_repetition(""), "");
+        for (heard, kept) in [
+            (
+                "What is this? What is this? What is this? What",
+                "What is this?",
+            ),
+            ("This is a cup this is a cup this is a", "This is a cup"),
+            ("This is a cup.", "This is a cup."),
+            ("no no", "no no"),
+            ("Bye bye bye.", "Bye bye bye."),
+            ("no no no no", "no"),
+            ("This is a bottle, a bottle", "This is a bottle, a bottle"),
+            ("", ""),
+        ] {
+            assert_eq!(collapse_repetition(heard), kept, "{heard:?}");
+        }
     }
 
     #[test]
