@@ -86,9 +86,5 @@ fn fig3_through_the_library_reading_other_processes_writes() {
         assert_eq!(get(&td, &["a", "--default", "gone"]), "gone");
     }
     assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
-    assert!(
-        td.shm_files().is_empty(),
-        "left in /dev/shm: {:?}",
-        td.shm_files()
-    );
+    td.assert_nothing_left();
 }

@@ -69,11 +69,7 @@ fn nothing_is_left_in_dev_shm_after_shutdown() {
         "a running domain has shared memory"
     );
     assert_eq!(daemon.terminate(Duration::from_secs(5)), Some(0));
-    assert!(
-        td.shm_files().is_empty(),
-        "left in /dev/shm: {:?}",
-        td.shm_files()
-    );
+    td.assert_nothing_left();
     assert!(!td.domain().root().join("nodes").exists());
 }
 

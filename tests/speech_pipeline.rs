@@ -47,9 +47,5 @@ fn recorded_commands_become_text() {
     assert_eq!(transcriber.terminate(Duration::from_secs(5)), Some(0));
     drop(space);
     daemon.terminate(Duration::from_secs(5));
-    assert!(
-        td.shm_files().is_empty(),
-        "left in /dev/shm: {:?}",
-        td.shm_files()
-    );
+    td.assert_nothing_left();
 }

@@ -79,11 +79,7 @@ fn replay(tag: &str, scratch: &Scratch, wav: &Path) -> Heard {
     drop(audio);
     drop(space);
     daemon.terminate(Duration::from_secs(5));
-    assert!(
-        td.shm_files().is_empty(),
-        "left in /dev/shm: {:?}",
-        td.shm_files()
-    );
+    td.assert_nothing_left();
     heard
 }
 

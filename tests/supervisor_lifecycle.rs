@@ -70,11 +70,7 @@ fn up_status_logs_down() {
         !alive(daemon_pid) && !alive(writer_pid),
         "agents still running after down"
     );
-    assert!(
-        td.shm_files().is_empty(),
-        "left in /dev/shm: {:?}",
-        td.shm_files()
-    );
+    td.assert_nothing_left();
     let st = td.run("supervisor", &["status"]);
     assert_eq!(st.code, Some(3), "status of a stopped domain: {st:?}");
     assert!(st.stderr.contains("not up"));

@@ -293,6 +293,12 @@ impl TestDomain {
             })
     }
 
+    /// Fails the test when anything of this domain is left in /dev/shm.
+    pub fn assert_nothing_left(&self) {
+        let left = self.shm_files();
+        assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    }
+
     /// Shared-memory files of this domain in `/dev/shm`.
     pub fn shm_files(&self) -> Vec<String> {
         let prefix = self.domain.prefix();
