@@ -98,6 +98,12 @@ impl Waiter {
         self.triggers.len() - 1
     }
 
+    /// The triggers added, in order: to wait on them in another waiter (one with a trigger more, say) without
+    /// missing a write in between, since a trigger counts writes whether or not it is being waited on.
+    pub fn into_triggers(self) -> Vec<Trigger> {
+        self.triggers
+    }
+
     /// Adds a periodic timer; returns its index for [`Wake::Timer`].
     pub fn add_timer(&mut self, period: Duration) -> usize {
         self.timers.push(period);

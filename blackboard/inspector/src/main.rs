@@ -1,8 +1,15 @@
-//! `bb`: the blackboard inspector, like `ros2 topic` for our blackboard. `bb get` prints the value alone on
-//! stdout so scripts can use it; everything else is for people, or `--json` for machines.
+//! `bb`: the blackboard inspector, like `ros2 topic` for our blackboard (and `ros2 bag` for its recordings).
+//! `bb get` prints the value alone on stdout so scripts can use it; everything else is for people, or `--json`
+//! for machines.
 
+mod info;
+mod mcap_file;
+mod play;
+mod protobuf;
+mod record;
 mod show;
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -17,7 +24,8 @@ use shared::{clock, keys};
 #[command(
     version,
     about,
-    after_help = "Exit status: 0 ok, 1 error, 3 write refused by the priority rule."
+    after_help = "Exit status: 0 ok, 1 error, 3 write refused by the priority rule, 4 a recording that missed \
+                  entries (it is complete, but not every accepted write is in it)."
 )]
 struct Args {
     #[command(flatten)]
@@ -89,6 +97,76 @@ enum Command {
         #[arg(long, value_parser = positive_secs)]
         duration: Option<f64>,
     },
+    /// Records every accepted write of KEYS (default: every key) with its header into an MCAP file, until
+    /// Ctrl-C, --duration or --max-size.
+    Record {
+        /// Keys to record (default: all, including keys first written while recording).
+        keys: Vec<String>,
+        /// The MCAP file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Stop after this many seconds.
+        #[arg(long, value_parser = positive_secs)]
+        duration: Option<f64>,
+        /// Stop once the file reaches this size: bytes, or with a unit (500M, 2G).
+        #[arg(long, value_parser = byte_size)]
+        max_size: Option<u64>,
+        /// How chunks are compressed.
+        #[arg(long, value_enum, default_value_t = mcap_file::Compression::Zstd)]
+        compression: mcap_file::Compression,
+        /// The summary at the end as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Writes a recording's entries into the domain with their priorities and validities, at the recorded pace.
+    Play {
+        /// The MCAP file `bb record` wrote.
+        file: PathBuf,
+        /// Only these keys (comma-separated; default: all).
+        #[arg(long, value_delimiter = ',')]
+        keys: Vec<String>,
+        /// Not these keys (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        skip_keys: Vec<String>,
+        /// Only the writes of these agents (comma-separated writer names, e.g. camera,listener).
+        #[arg(long, value_delimiter = ',')]
+        writers: Vec<String>,
+        /// Pace: a factor of the recorded one (1.0), or max for no pauses.
+        #[arg(long, default_value = "1.0", value_parser = play::parse_rate)]
+        rate: play::Rate,
+        /// Start again at the end until stopped.
+        #[arg(long = "loop")]
+        looping: bool,
+    },
+    /// Summarises a recording: keys, kinds, entries, rates, duration, whether it is complete.
+    Info {
+        /// The MCAP file.
+        file: PathBuf,
+        /// One JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// A size in bytes: a number with an optional K, M or G (powers of 1024).
+fn byte_size(s: &str) -> Result<u64, String> {
+    let (digits, unit) = match s.char_indices().find(|(_, c)| !c.is_ascii_digit()) {
+        Some((i, _)) => s.split_at(i),
+        None => (s, ""),
+    };
+    let shift = match unit {
+        "" | "B" => 0,
+        "K" | "KiB" | "k" => 10,
+        "M" | "MiB" => 20,
+        "G" | "GiB" => 30,
+        _ => return Err(format!("{s:?}: a size is a number of bytes with K, M or G")),
+    };
+    digits
+        .parse::<u64>()
+        .ok()
+        .filter(|&n| n > 0)
+        .and_then(|n| n.checked_mul(1 << shift))
+        .ok_or_else(|| format!("{s:?} is not a positive size"))
 }
 
 fn positive_secs(s: &str) -> Result<f64, String> {
@@ -115,6 +193,9 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<u8> {
+    if let Command::Info { file, json } = &args.command {
+        return info(file, *json);
+    }
     let wait = Duration::from_secs_f64(args.wait);
     let space = agent::start("bb", &args.common)?
         .connect_with(|b| {
@@ -156,7 +237,56 @@ fn run(args: Args) -> anyhow::Result<u8> {
             count,
             duration,
         } => watch(&space, &key, count, duration),
+        Command::Record {
+            keys,
+            output,
+            duration,
+            max_size,
+            compression,
+            json,
+        } => record::record(
+            &space,
+            &record::Options {
+                keys,
+                output,
+                duration,
+                max_size,
+                compression,
+                json,
+            },
+        ),
+        Command::Play {
+            file,
+            keys,
+            skip_keys,
+            writers,
+            rate,
+            looping,
+        } => play::play(
+            &space,
+            &play::Options {
+                file,
+                keys,
+                skip_keys,
+                writers,
+                rate,
+                looping,
+            },
+        ),
+        Command::Info { file, json } => info(&file, json),
     }
+}
+
+/// `bb info`: a file, not a domain, so it needs no daemon.
+fn info(file: &std::path::Path, json: bool) -> anyhow::Result<u8> {
+    blackboard::logging::init_at("bb", "warn");
+    let summary = info::summarise(file)?;
+    if json {
+        println!("{}", summary.json());
+    } else {
+        print!("{}", summary.table(file));
+    }
+    Ok(0)
 }
 
 /// Declared text keys must not have "2" turned into an integer.
