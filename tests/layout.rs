@@ -72,6 +72,7 @@ fn layer(manifest_dir: &Path) -> (&'static str, &'static [&'static str]) {
             ("blackboard program", &["shared", "blackboard"])
         }
         "services/supervisor" => ("supervisor", &["shared", "blackboard"]),
+        "python" => ("python package", &["shared", "blackboard"]),
         "" => ("tests", &["*"]),
         r if r.starts_with("services/libraries/") => ("library", &["shared", "library"]),
         r if r.starts_with("services/agents/") => ("agent", &["shared", "blackboard", "library"]),

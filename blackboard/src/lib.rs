@@ -25,6 +25,6 @@ pub mod trigger;
 pub use agent::{Agent, AgentArgs, StartError};
 pub use daemon::Daemon;
 pub use error::{Error, Result};
-pub use payload::{PayloadReader, PayloadView, PayloadWriter};
+pub use payload::{PayloadReader, PayloadView, PayloadWriter, SharedPayload};
 pub use space::{Space, SpaceBuilder, With, WriteOptions, WriteOutcome};
 pub use trigger::{Flow, Trigger, Waiter, Wake};

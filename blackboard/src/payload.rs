@@ -6,6 +6,7 @@
 //! published but not (yet) accepted are kept a little in case the verdict comes, then dropped.
 
 use std::collections::VecDeque;
+use std::rc::{Rc, Weak};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -184,11 +185,41 @@ impl<P: PayloadType> PayloadView<'_, P> {
     }
 }
 
+type PayloadSample<P> =
+    Sample<ipc::Service, [<P as PayloadType>::Elem], <P as PayloadType>::Header>;
+
+/// The current payload of a key that holds its sample itself: the sample stays borrowed from the writer's memory
+/// until the last clone of this handle is dropped, however the reader moves on (a NumPy array's base in the
+/// Python package, whose lifetime no Rust borrow can bound).
+pub struct SharedPayload<P: PayloadType> {
+    sample: Rc<PayloadSample<P>>,
+    entry: EntryHeader,
+}
+
+impl<P: PayloadType> SharedPayload<P> {
+    /// The payload's own header.
+    pub fn header(&self) -> &P::Header {
+        self.sample.user_header()
+    }
+
+    /// The elements, in shared memory.
+    pub fn data(&self) -> &[P::Elem] {
+        self.sample.payload()
+    }
+
+    /// The table entry that made it current.
+    pub fn entry(&self) -> &EntryHeader {
+        &self.entry
+    }
+}
+
 /// Reads the current payload of one key.
 pub struct PayloadReader<'s, P: PayloadType> {
     subscriber: Subscriber<ipc::Service, [P::Elem], P::Header>,
-    current: Option<Sample<ipc::Service, [P::Elem], P::Header>>,
-    newer: VecDeque<Sample<ipc::Service, [P::Elem], P::Header>>,
+    current: Option<Rc<PayloadSample<P>>>,
+    newer: VecDeque<PayloadSample<P>>,
+    // Samples handed out by `latest_shared` that may still be alive: they count against the channel's borrows.
+    shared: Vec<Weak<PayloadSample<P>>>,
     // Declared last: the subscriber and its samples refer to the channel's service.
     channel: Channel<'s, P>,
 }
@@ -202,6 +233,7 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
             subscriber,
             current: None,
             newer: VecDeque::new(),
+            shared: Vec::new(),
             channel,
         })
     }
@@ -218,6 +250,39 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
 
     /// The current payload if the entry is valid — the newest accepted sample, older ones dropped.
     pub fn latest(&mut self) -> Result<Option<PayloadView<'_, P>>> {
+        let entry = self.advance()?;
+        match (&self.current, entry) {
+            (Some(s), Some(entry)) => Ok(Some(PayloadView { sample: s, entry })),
+            _ => Ok(None),
+        }
+    }
+
+    /// Like [`latest`](Self::latest), as a handle that keeps the sample alive by itself. Each handle still alive
+    /// holds one of the channel's 4 borrowed samples, so a holder keeps at most two or three.
+    pub fn latest_shared(&mut self) -> Result<Option<SharedPayload<P>>> {
+        let entry = self.advance()?;
+        match (&self.current, entry) {
+            (Some(s), Some(entry)) => {
+                self.shared.retain(|w| w.strong_count() > 0);
+                if !self
+                    .shared
+                    .iter()
+                    .any(|w| std::ptr::eq(w.as_ptr(), Rc::as_ptr(s)))
+                {
+                    self.shared.push(Rc::downgrade(s));
+                }
+                Ok(Some(SharedPayload {
+                    sample: Rc::clone(s),
+                    entry,
+                }))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Makes the entry's current sample `current`; its entry header if the entry is valid and that sample is in
+    /// hand.
+    fn advance(&mut self) -> Result<Option<EntryHeader>> {
         let Some(slot) = self.channel.space.entry(&self.channel.key) else {
             return Ok(None);
         };
@@ -230,18 +295,27 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
             let t = P::tag(s.user_header());
             (t.origin, t.seq)
         };
-        if self.current.as_ref().map(tag_of) != Some(want) {
+        if self.current.as_deref().map(tag_of) != Some(want) {
             self.drain(want)?;
             if let Some(pos) = self.newer.iter().position(|s| tag_of(s) == want) {
                 // Samples before the accepted one can no longer become current.
                 self.newer.drain(..pos);
-                self.current = self.newer.pop_front();
+                self.current = self.newer.pop_front().map(Rc::new);
             }
         }
         match &self.current {
-            Some(s) if tag_of(s) == want => Ok(Some(PayloadView { sample: s, entry })),
+            Some(s) if tag_of(s) == want => Ok(Some(entry)),
             _ => Ok(None),
         }
+    }
+
+    /// Handed-out samples still alive other than the current one.
+    fn held_elsewhere(&self) -> usize {
+        let current = self.current.as_ref().map(Rc::as_ptr);
+        self.shared
+            .iter()
+            .filter(|w| w.strong_count() > 0 && Some(w.as_ptr()) != current)
+            .count()
     }
 
     /// Receives pending samples until the one tagged `want` is in hand. It stops there: with several writers on
@@ -250,13 +324,18 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
     fn drain(&mut self, want: (u64, u64)) -> Result<()> {
         loop {
             // Room for one more borrow before taking it; the oldest pending sample is the least likely to be accepted.
-            if self.newer.len() >= KEEP_NEWER {
+            while !self.newer.is_empty() && self.newer.len() + self.held_elsewhere() >= KEEP_NEWER {
                 self.newer.pop_front();
             }
             match self
                 .subscriber
                 .receive()
-                .map_err(ipc(format!("receive a sample of {}", self.channel.key)))?
+                .map_err(ipc(format!(
+                    "receive a sample of {} ({} earlier samples still held by their handles count against the \
+                     channel's 4 borrowed samples: let old ones go)",
+                    self.channel.key,
+                    self.held_elsewhere()
+                )))?
             {
                 Some(sample) => {
                     let t = P::tag(sample.user_header());

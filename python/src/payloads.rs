@@ -1,0 +1,418 @@
+//! Frames, features and audio from Python: read as read-only NumPy arrays over the shared-memory sample itself,
+//! written from NumPy arrays into a loaned sample.
+//!
+//! An array read holds its sample through its base object ([`Payload`]); the sample is released when the last
+//! array (or view of it) is gone. While held, a sample counts against its channel's 4 borrowed samples, so an
+//! agent keeps only the frames it is working on (copy with `numpy.array(frame)` to keep one longer).
+
+use std::collections::HashMap;
+
+use blackboard::{PayloadReader, PayloadWriter, SharedPayload, Space};
+use numpy::ndarray::{ArrayView1, ArrayView3};
+use numpy::npyffi::NPY_ARRAY_WRITEABLE;
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use shared::payload::{
+    Audio, AudioHeader, FeatureHeader, Features, Frame, FrameHeader, PayloadType,
+};
+use shared::{clock, keys};
+
+use crate::errors::{bad, OrPy};
+use crate::space::{options_of, outcome, PySpace};
+
+type Readers<P> = HashMap<String, PayloadReader<'static, P>>;
+type Writers<P> = HashMap<String, PayloadWriter<'static, P>>;
+
+/// A space's payload readers and writers, one per key, made on first use and kept (a reader must stay
+/// subscribed to receive the samples that become current).
+#[derive(Default)]
+pub struct Ports {
+    frames_in: Readers<Frame>,
+    features_in: Readers<Features>,
+    audio_in: Readers<Audio>,
+    frames_out: Writers<Frame>,
+    features_out: Writers<Features>,
+    audio_out: Writers<Audio>,
+}
+
+/// Extends the space's borrow to the life of the ports.
+///
+/// SAFETY (for the callers): the ports live in the `PySpace` whose `Rc<Space>` they borrow, declared before it
+/// and so dropped before it; the space is never moved (it is behind the `Rc`) nor borrowed mutably.
+unsafe fn for_ports(space: &Space) -> &'static Space {
+    unsafe { &*(space as *const Space) }
+}
+
+fn reader<'m, P: PayloadType>(
+    map: &'m mut Readers<P>,
+    space: &Space,
+    key: &str,
+) -> PyResult<&'m mut PayloadReader<'static, P>> {
+    if !map.contains_key(key) {
+        // SAFETY: see `for_ports`.
+        let r = unsafe { for_ports(space) }
+            .payload_reader::<P>(key)
+            .or_py()?;
+        map.insert(key.to_owned(), r);
+    }
+    map.get_mut(key)
+        .ok_or_else(|| bad(format!("no reader of {key}")))
+}
+
+fn writer<'m, P: PayloadType>(
+    map: &'m mut Writers<P>,
+    space: &Space,
+    key: &str,
+) -> PyResult<&'m mut PayloadWriter<'static, P>> {
+    if !map.contains_key(key) {
+        // SAFETY: see `for_ports`.
+        let w = unsafe { for_ports(space) }
+            .payload_writer::<P>(key)
+            .or_py()?;
+        map.insert(key.to_owned(), w);
+    }
+    map.get_mut(key)
+        .ok_or_else(|| bad(format!("no writer of {key}")))
+}
+
+enum Held {
+    Frame(SharedPayload<Frame>),
+    Features(SharedPayload<Features>),
+    Audio(SharedPayload<Audio>),
+}
+
+/// The shared-memory sample under an array read from the blackboard: the array's `base`. It holds the sample
+/// while any array over it lives, and tells what the payload's header and entry say.
+#[pyclass(module = "whatisthis", unsendable)]
+pub struct Payload {
+    held: Held,
+}
+
+impl Payload {
+    fn entry(&self) -> &shared::EntryHeader {
+        match &self.held {
+            Held::Frame(p) => p.entry(),
+            Held::Features(p) => p.entry(),
+            Held::Audio(p) => p.entry(),
+        }
+    }
+
+    fn tag(&self) -> shared::payload::PayloadTag {
+        match &self.held {
+            Held::Frame(p) => *Frame::tag(p.header()),
+            Held::Features(p) => *Features::tag(p.header()),
+            Held::Audio(p) => *Audio::tag(p.header()),
+        }
+    }
+}
+
+#[pymethods]
+impl Payload {
+    /// The payload's header as a dict (a frame's width, height, frame_seq, captured_ns; features' dim,
+    /// frame_seq, frame_captured_ns, model; audio's sample_rate, candidate, start_ns, end_ns), with the writer's
+    /// tag (origin, seq, written_ns).
+    #[getter]
+    fn header<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        match &self.held {
+            Held::Frame(p) => {
+                let h = p.header();
+                d.set_item("width", h.width)?;
+                d.set_item("height", h.height)?;
+                d.set_item("format", h.format)?;
+                d.set_item("frame_seq", h.frame_seq)?;
+                d.set_item("captured_ns", h.captured_ns)?;
+            }
+            Held::Features(p) => {
+                let h = p.header();
+                d.set_item("dim", h.dim)?;
+                d.set_item("frame_seq", h.frame_seq)?;
+                d.set_item("frame_captured_ns", h.frame_captured_ns)?;
+                d.set_item("model", h.model.as_str())?;
+            }
+            Held::Audio(p) => {
+                let h = p.header();
+                d.set_item("sample_rate", h.sample_rate)?;
+                d.set_item("candidate", h.candidate)?;
+                d.set_item("start_ns", h.start_ns)?;
+                d.set_item("end_ns", h.end_ns)?;
+            }
+        }
+        let tag = self.tag();
+        d.set_item("origin", tag.origin)?;
+        d.set_item("seq", tag.seq)?;
+        d.set_item("written_ns", tag.written_ns)?;
+        Ok(d)
+    }
+
+    /// The entry's sequence number when this payload was current.
+    #[getter]
+    fn entry_seq(&self) -> u64 {
+        self.entry().seq
+    }
+
+    /// The priority it was written with.
+    #[getter]
+    fn priority(&self) -> f64 {
+        self.entry().priority
+    }
+
+    /// The writing agent's name.
+    #[getter]
+    fn writer(&self) -> String {
+        self.entry().writer_name.as_str().to_owned()
+    }
+}
+
+/// Makes `array` read-only: it is a view of memory other processes read too.
+fn freeze<T, D>(array: &Bound<'_, numpy::PyArray<T, D>>) {
+    // SAFETY: the array was just made here and is not shared yet; clearing the flag is always allowed.
+    unsafe { (*array.as_array_ptr()).fields.flags &= !NPY_ARRAY_WRITEABLE };
+}
+
+/// The array over a held sample: `view` gives the elements' view from the payload the base holds.
+fn array_over<'py, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    py: Python<'py>,
+    held: Held,
+    view: impl FnOnce(&Held) -> PyResult<numpy::ndarray::ArrayView<'_, T, D>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let base = Bound::new(py, Payload { held })?;
+    let payload = base.borrow();
+    let elems = view(&payload.held)?;
+    // SAFETY: the elements are the sample's, held by `base` until the array (its base) is gone; the sample is
+    // never moved or reused while held.
+    let array = unsafe { numpy::PyArray::borrow_from_array(&elems, base.clone().into_any()) };
+    freeze(&array);
+    Ok(array.into_any())
+}
+
+/// Extracts a NumPy array of element type `T`, or says what was expected and what came.
+fn array_arg<'py, T: numpy::Element>(
+    value: &Bound<'py, PyAny>,
+    what: &str,
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    value.cast::<PyArrayDyn<T>>().cloned().map_err(|_| {
+        let got = match (value.getattr("dtype"), value.getattr("shape")) {
+            (Ok(dtype), Ok(shape)) => format!("an array of {dtype} with shape {shape}"),
+            _ => format!(
+                "a {}",
+                value
+                    .get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
+            ),
+        };
+        bad(format!("{what}, not {got}"))
+    })
+}
+
+/// Copies `src` (any strides) into `dst`, of the same length.
+fn fill_from<T: Copy>(dst: &mut [T], src: &numpy::ndarray::ArrayViewD<'_, T>) {
+    match src.as_slice() {
+        Some(s) => dst.copy_from_slice(s),
+        None => dst.iter_mut().zip(src.iter()).for_each(|(d, s)| *d = *s),
+    }
+}
+
+fn now_or(ns: Option<u64>) -> u64 {
+    ns.unwrap_or_else(clock::now_ns)
+}
+
+#[pymethods]
+impl PySpace {
+    /// The current frame of `key` as a read-only H×W×3 uint8 array over the camera's shared-memory sample (no
+    /// copy), or `None` if the entry is not valid. `frame.base` is the `Payload` (header, entry).
+    #[pyo3(signature = (key = keys::CAMERA))]
+    fn read_frame<'py>(
+        &mut self,
+        py: Python<'py>,
+        key: &str,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let space = self.space.get();
+        let Some(p) = reader(&mut self.ports.frames_in, space, key)?
+            .latest_shared()
+            .or_py()?
+        else {
+            return Ok(None);
+        };
+        let array = array_over(py, Held::Frame(p), |held| {
+            let Held::Frame(p) = held else {
+                return Err(bad("not a frame"));
+            };
+            let h = p.header();
+            h.check(p.data().len())
+                .map_err(|e| bad(format!("frame of {key}: {e}")))?;
+            let shape = (h.height as usize, h.width as usize, 3);
+            ArrayView3::from_shape(shape, &p.data()[..h.byte_len()])
+                .map_err(|e| bad(format!("frame of {key}: {e}")))
+        })?;
+        Ok(Some(array))
+    }
+
+    /// The current feature vector of `key` as a read-only float32 array over the sample, or `None`.
+    #[pyo3(signature = (key = keys::FEATURES))]
+    fn read_features<'py>(
+        &mut self,
+        py: Python<'py>,
+        key: &str,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let space = self.space.get();
+        let Some(p) = reader(&mut self.ports.features_in, space, key)?
+            .latest_shared()
+            .or_py()?
+        else {
+            return Ok(None);
+        };
+        Ok(Some(array_over(py, Held::Features(p), |held| {
+            let Held::Features(p) = held else {
+                return Err(bad("not features"));
+            };
+            Ok(ArrayView1::from(p.data()))
+        })?))
+    }
+
+    /// The current audio of `key` (an utterance) as a read-only int16 array over the sample, or `None`.
+    #[pyo3(signature = (key = keys::AUDIO))]
+    fn read_audio<'py>(
+        &mut self,
+        py: Python<'py>,
+        key: &str,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let space = self.space.get();
+        let Some(p) = reader(&mut self.ports.audio_in, space, key)?
+            .latest_shared()
+            .or_py()?
+        else {
+            return Ok(None);
+        };
+        Ok(Some(array_over(py, Held::Audio(p), |held| {
+            let Held::Audio(p) = held else {
+                return Err(bad("not audio"));
+            };
+            Ok(ArrayView1::from(p.data()))
+        })?))
+    }
+
+    /// Writes a frame: `frame` is an H×W×3 uint8 array (RGB), copied once into a sample loaned from this
+    /// process's shared memory, which readers then read in place. Returns `Accepted` or `Refused`.
+    #[pyo3(signature = (frame, key = keys::CAMERA, validity = None, priority = 1.0, frame_seq = None, captured_ns = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn write_frame(
+        &mut self,
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+        key: &str,
+        validity: Option<f64>,
+        priority: f64,
+        frame_seq: Option<u64>,
+        captured_ns: Option<u64>,
+    ) -> PyResult<Py<PyAny>> {
+        let what = "write_frame takes a uint8 array of shape (height, width, 3)";
+        let array = array_arg::<u8>(frame, what)?;
+        let shape = array.shape().to_vec();
+        let (height, width) = match shape[..] {
+            [h, w, 3] if h > 0 && w > 0 => (h, w),
+            _ => return Err(bad(format!("{what}, not shape {shape:?}"))),
+        };
+        let (Ok(h32), Ok(w32)) = (u32::try_from(height), u32::try_from(width)) else {
+            return Err(bad(format!("frame of {width}×{height} is too large")));
+        };
+        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
+        let src = readonly.as_array();
+        let options = options_of(key, validity, priority);
+        let space = self.space.get();
+        let w = writer(&mut self.ports.frames_out, space, key)?;
+        let seq = frame_seq.unwrap_or(0);
+        let header = FrameHeader::rgb(w32, h32, seq, now_or(captured_ns));
+        let verdict = w
+            .write_with(src.len(), options, |h, elems| {
+                let tag = h.tag;
+                *h = header;
+                h.tag = tag;
+                fill_from(elems, &src);
+            })
+            .or_py()?;
+        outcome(py, verdict)
+    }
+
+    /// Writes a feature vector (1-D float32) with the frame it came from and the model's name.
+    #[pyo3(signature = (features, key = keys::FEATURES, validity = None, priority = 1.0, frame_seq = 0, frame_captured_ns = 0, model = ""))]
+    #[allow(clippy::too_many_arguments)]
+    fn write_features(
+        &mut self,
+        py: Python<'_>,
+        features: &Bound<'_, PyAny>,
+        key: &str,
+        validity: Option<f64>,
+        priority: f64,
+        frame_seq: u64,
+        frame_captured_ns: u64,
+        model: &str,
+    ) -> PyResult<Py<PyAny>> {
+        let array = array_arg::<f32>(features, "write_features takes a 1-D float32 array")?;
+        if array.ndim() != 1 {
+            return Err(bad(format!(
+                "write_features takes a 1-D float32 array, not shape {:?}",
+                array.shape()
+            )));
+        }
+        let dim = u32::try_from(array.len()).map_err(|_| bad("feature vector too long"))?;
+        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
+        let src = readonly.as_array();
+        let header = FeatureHeader::new(dim, frame_seq, frame_captured_ns, model);
+        let options = options_of(key, validity, priority);
+        let space = self.space.get();
+        let verdict = writer(&mut self.ports.features_out, space, key)?
+            .write_with(src.len(), options, |h, elems| {
+                let tag = h.tag;
+                *h = header;
+                h.tag = tag;
+                fill_from(elems, &src);
+            })
+            .or_py()?;
+        outcome(py, verdict)
+    }
+
+    /// Writes audio: 1-D int16 samples at `sample_rate` Hz (an utterance from `start_ns` to `end_ns`, monotonic
+    /// ns; by default ending now).
+    #[pyo3(signature = (samples, key = keys::AUDIO, validity = None, priority = 1.0, sample_rate = 16000, start_ns = None, end_ns = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn write_audio(
+        &mut self,
+        py: Python<'_>,
+        samples: &Bound<'_, PyAny>,
+        key: &str,
+        validity: Option<f64>,
+        priority: f64,
+        sample_rate: u32,
+        start_ns: Option<u64>,
+        end_ns: Option<u64>,
+    ) -> PyResult<Py<PyAny>> {
+        let array = array_arg::<i16>(samples, "write_audio takes a 1-D int16 array")?;
+        if array.ndim() != 1 || sample_rate == 0 {
+            return Err(bad(format!(
+                "write_audio takes a 1-D int16 array and a sample rate > 0, not shape {:?} at {sample_rate} Hz",
+                array.shape()
+            )));
+        }
+        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
+        let src = readonly.as_array();
+        let end = now_or(end_ns);
+        let length_ns = (src.len() as u64).saturating_mul(1_000_000_000) / u64::from(sample_rate);
+        let start = start_ns.unwrap_or(end.saturating_sub(length_ns));
+        let header = AudioHeader::new(sample_rate, start, end);
+        let options = options_of(key, validity, priority);
+        let space = self.space.get();
+        let verdict = writer(&mut self.ports.audio_out, space, key)?
+            .write_with(src.len(), options, |h, elems| {
+                let tag = h.tag;
+                *h = header;
+                h.tag = tag;
+                fill_from(elems, &src);
+            })
+            .or_py()?;
+        outcome(py, verdict)
+    }
+}

@@ -1,0 +1,93 @@
+"""Payloads between Python and the Rust agents: a Rust camera's frame read in place (zero-copy, proved by the
+array's address in the camera's shared memory), Python's features naming an object for the Rust controller."""
+
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from conftest import binary, wait_until
+
+
+def mapping_of(address):
+    """The /proc/self/maps line whose range holds `address`: (start, end, path)."""
+    with open("/proc/self/maps") as maps:
+        for line in maps:
+            fields = line.split()
+            start, end = (int(x, 16) for x in fields[0].split("-"))
+            if start <= address < end:
+                return start, end, fields[5] if len(fields) > 5 else ""
+    return None
+
+
+def test_a_rust_cameras_frame_is_read_in_place(domain):
+    domain.start_daemon()
+    domain.spawn([binary("camera"), "--source", "synthetic", "--size", "640x480", "--fps", "30"])
+    space = domain.space("zero-copy")
+    camera = space.trigger("camera")
+    frame = wait_until(lambda: camera.wait(1) and space.read_frame(), what="a frame")
+
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+    assert not frame.flags.writeable and not frame.flags.owndata
+    with pytest.raises(ValueError):
+        frame[0, 0, 0] = 1
+    payload = frame.base
+    assert payload.writer == "camera" and payload.header["width"] == 640
+    start, end, path = mapping_of(frame.ctypes.data)
+    # The pixels are in a mapping of this domain's iceoryx2 data segment, which the camera's publisher created.
+    assert path.startswith(f"/dev/shm/{domain.prefix}") and path.endswith(".data"), path
+    assert frame.ctypes.data + frame.nbytes <= end
+    entry = space.entry("camera")
+    assert entry.writer == "camera" and entry.payload_len == frame.nbytes
+
+    # The array keeps its sample while newer frames come; a copy taken now still equals it later.
+    copy = np.array(frame)
+    first_seq = payload.header["frame_seq"]
+    wait_until(lambda: camera.wait(1) and space.read_frame().base.header["frame_seq"] > first_seq + 3,
+               what="newer frames")
+    assert np.array_equal(frame, copy), "a held frame is not overwritten by newer ones"
+    assert space.read_frame().ctypes.data != frame.ctypes.data
+    del frame, payload
+
+
+def random_view(rng, base, noise):
+    v = base + noise * rng.standard_normal(base.shape).astype(np.float32)
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+def say(space, text, features):
+    """Shows `features` (as perception would) and says `text` (as the transcriber would); returns the reply."""
+    wait_until(lambda: space.entry("audio") is None or not space.entry("audio").valid, what="the robot quiet")
+    before = space.entry("dialogue").seq if space.entry("dialogue") else 0
+    assert space.write_features(features, model="python-test")
+    assert space.write("text", text, validity=1.0)
+    entry = wait_until(lambda: (e := space.entry("dialogue")) and e.seq > before and e, what="a reply")
+    heard, replied = entry.value.split("\t")
+    return replied
+
+
+def test_python_features_name_an_object_for_the_rust_controller(domain):
+    if shutil.which("espeak-ng") is None:
+        pytest.fail("espeak-ng is missing: the controller's voice needs it (apt-get install espeak-ng)")
+    domain.start_daemon()
+    memory = tempfile.mkdtemp(prefix="wit-pytest-")
+    try:
+        controller = domain.spawn([binary("controller"), "--memory", f"{memory}/c.mem", "--voice", "none"])
+        space = domain.space("python-perception")
+        wait_until(lambda: (e := space.entry("speaking")) and e.writer_pid == controller.pid,
+                   timeout=20, what="the controller up")
+        rng = np.random.default_rng(7)
+        cup, cat = (rng.standard_normal(384).astype(np.float32) for _ in range(2))
+        assert say(space, "What is this?", random_view(rng, cup, 0.0)) == "I have no idea."
+        assert say(space, "This is a cup.", random_view(rng, cup, 0.05)) == "O.K."
+        assert say(space, "This is a cat.", random_view(rng, cat, 0.05)) == "O.K."
+        assert say(space, "What is this?", random_view(rng, cup, 0.1)) == "This is a cup."
+        assert space.read("name") == "cup"
+        assert say(space, "What is this?", random_view(rng, cat, 0.1)) == "This is a cat."
+        assert domain.stop(controller) == 0
+    finally:
+        shutil.rmtree(memory, ignore_errors=True)
