@@ -69,6 +69,90 @@ pub fn summarise(path: &Path) -> anyhow::Result<Summary> {
     })
 }
 
+/// `bb info --entries`: one JSON line per entry, in file order — key, kind, priority, validity, writer and the
+/// value (small values as they are, payloads as their length and a CRC-32 of their header and data), so two
+/// recordings can be compared line by line.
+pub fn entries(path: &Path, out: &mut impl std::io::Write) -> anyhow::Result<bool> {
+    let mut reader = RecordingReader::open(path)?;
+    loop {
+        let read = match reader.next_read()? {
+            Ok(Some(r)) => r,
+            Ok(None) => return Ok(true),
+            Err(Cut::Truncated) => return Ok(false),
+        };
+        let r = &read.record;
+        let (value, digest) = describe(&r.content);
+        writeln!(
+            out,
+            "{}",
+            serde_json::json!({
+                "key": r.key,
+                "kind": r.content.kind().name(),
+                "priority": r.stamp.priority,
+                "validity_ns": r.stamp.validity_ns,
+                "writer": r.stamp.writer,
+                "seq": r.stamp.seq,
+                "written_ns": r.stamp.written_ns,
+                "value": value,
+                "digest": digest,
+            })
+        )?;
+    }
+}
+
+/// A small value as JSON, or a payload's length and CRC-32 (of the header fields that are not times, and the
+/// data).
+fn describe(c: &crate::mcap_file::Content) -> (serde_json::Value, serde_json::Value) {
+    use crate::mcap_file::Content;
+    let mut crc = crc32fast::Hasher::new();
+    let len = match c {
+        Content::Nothing => return (serde_json::Value::Null, serde_json::Value::Null),
+        Content::Small(v) => return (v.to_string().into(), serde_json::Value::Null),
+        Content::Frame {
+            width,
+            height,
+            frame_seq,
+            pixels,
+            ..
+        } => {
+            crc.update(&width.to_le_bytes());
+            crc.update(&height.to_le_bytes());
+            crc.update(&frame_seq.to_le_bytes());
+            crc.update(pixels);
+            pixels.len()
+        }
+        Content::Features {
+            frame_seq,
+            model,
+            values,
+            ..
+        } => {
+            crc.update(&frame_seq.to_le_bytes());
+            crc.update(model.as_bytes());
+            values.iter().for_each(|x| crc.update(&x.to_le_bytes()));
+            values.len()
+        }
+        Content::Audio {
+            sample_rate,
+            candidate,
+            start_ns,
+            end_ns,
+            samples,
+        } => {
+            crc.update(&sample_rate.to_le_bytes());
+            crc.update(&candidate.to_le_bytes());
+            // The utterance's length, which survives a replay's shift of its times.
+            crc.update(&end_ns.saturating_sub(*start_ns).to_le_bytes());
+            samples.iter().for_each(|x| crc.update(&x.to_le_bytes()));
+            samples.len()
+        }
+    };
+    (
+        serde_json::json!({ "len": len }),
+        format!("{:08x}", crc.finalize()).into(),
+    )
+}
+
 fn content_bytes(c: &crate::mcap_file::Content) -> usize {
     use crate::mcap_file::Content;
     match c {

@@ -145,6 +145,9 @@ enum Command {
         /// One JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Every entry instead, one JSON line each (key, kind, priority, validity, writer, value or digest).
+        #[arg(long, conflicts_with = "json")]
+        entries: bool,
     },
 }
 
@@ -193,8 +196,13 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<u8> {
-    if let Command::Info { file, json } = &args.command {
-        return info(file, *json);
+    if let Command::Info {
+        file,
+        json,
+        entries,
+    } = &args.command
+    {
+        return info(file, *json, *entries);
     }
     let wait = Duration::from_secs_f64(args.wait);
     let space = agent::start("bb", &args.common)?
@@ -273,13 +281,27 @@ fn run(args: Args) -> anyhow::Result<u8> {
                 looping,
             },
         ),
-        Command::Info { file, json } => info(&file, json),
+        Command::Info {
+            file,
+            json,
+            entries,
+        } => info(&file, json, entries),
     }
 }
 
 /// `bb info`: a file, not a domain, so it needs no daemon.
-fn info(file: &std::path::Path, json: bool) -> anyhow::Result<u8> {
+fn info(file: &std::path::Path, json: bool, entries: bool) -> anyhow::Result<u8> {
     blackboard::logging::init_at("bb", "warn");
+    if entries {
+        let complete = info::entries(file, &mut std::io::stdout().lock())?;
+        if !complete {
+            eprintln!(
+                "bb: {} ends inside a record (its recorder was killed or the disk filled): every entry before is listed",
+                file.display()
+            );
+        }
+        return Ok(0);
+    }
     let summary = info::summarise(file)?;
     if json {
         println!("{}", summary.json());

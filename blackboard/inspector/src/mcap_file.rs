@@ -591,7 +591,10 @@ impl RecordingReader {
         let message = match self.messages.next() {
             None => return Ok(Ok(None)),
             Some(Ok(m)) => m,
-            Some(Err(mcap::McapError::UnexpectedEof)) if self.read > 0 => {
+            // A file cut inside a chunk reads as a chunk that ends early.
+            Some(Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc))
+                if self.read > 0 =>
+            {
                 return Ok(Err(Cut::Truncated))
             }
             Some(Err(mcap::McapError::BadMagic)) => {

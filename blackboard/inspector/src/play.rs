@@ -121,17 +121,26 @@ fn play_once<'s>(
     let mut reader = RecordingReader::open(&options.file)?;
     // The pace: the first played message's log time is now.
     let mut origin: Option<(u64, Instant)> = None;
+    let mut pending = InOrder::default();
+    let mut complete = None;
     loop {
-        let read = match reader.next_read()? {
-            Ok(Some(read)) => read,
-            Ok(None) => return Ok(true),
-            Err(Cut::Truncated) => return Ok(false),
-        };
-        if !options.wants(&read.record) {
-            counts.skipped += 1;
-            continue;
+        if complete.is_none() {
+            match reader.next_read()? {
+                Ok(Some(read)) if options.wants(&read.record) => {
+                    check_kind(&read.record)?;
+                    pending.push(read);
+                }
+                Ok(Some(_)) => counts.skipped += 1,
+                Ok(None) => complete = Some(true),
+                Err(Cut::Truncated) => complete = Some(false),
+            }
         }
-        check_kind(&read.record)?;
+        let Some(read) = pending.pop(complete.is_some()) else {
+            match complete {
+                Some(c) if pending.is_empty() => return Ok(c),
+                _ => continue,
+            }
+        };
         if let Rate::Times(rate) = options.rate {
             let (t0, s0) = *origin.get_or_insert((read.log_time, Instant::now()));
             let due =
@@ -149,6 +158,41 @@ fn play_once<'s>(
             counts.refused += 1;
             tracing::debug!("{} refused: a live writer holds it", read.record.key);
         }
+    }
+}
+
+/// How far a message may come after one accepted later: the recorder finds a key first written while it records
+/// at its next look at the table (every 200 ms), and writes that key's first entry then.
+const REORDER_NS: u64 = 500_000_000;
+
+/// Messages read ahead, handed out in the order the daemon accepted them.
+#[derive(Default)]
+struct InOrder {
+    pending: std::collections::BTreeMap<(u64, u64), Read>,
+    newest_ns: u64,
+    count: u64,
+}
+
+impl InOrder {
+    fn push(&mut self, read: Read) {
+        let at = read.record.stamp.written_ns;
+        self.newest_ns = self.newest_ns.max(at);
+        self.count += 1;
+        self.pending.insert((at, self.count), read);
+    }
+
+    /// The earliest pending message once nothing earlier can still come (or, at the end, `all`).
+    fn pop(&mut self, all: bool) -> Option<Read> {
+        let (&(at, _), _) = self.pending.first_key_value()?;
+        if all || at.saturating_add(REORDER_NS) <= self.newest_ns {
+            self.pending.pop_first().map(|(_, r)| r)
+        } else {
+            None
+        }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.pending.is_empty()
     }
 }
 

@@ -129,6 +129,54 @@ impl ProcessSet {
             .find(|a| a.name == name)
             .ok_or_else(|| unknown_agent(name, self.agents.iter().map(|a| a.name.as_str())))
     }
+
+    /// The set without the agent `name` (`up --without`: e.g. the camera and the listener while a recording
+    /// plays their keys).
+    pub fn without(mut self, name: &str) -> Result<Self, String> {
+        if self.agent(name)?.daemon {
+            return Err(format!(
+                "{name} is the blackboard daemon: every other agent needs it"
+            ));
+        }
+        self.agents.retain(|a| a.name != name);
+        Ok(self)
+    }
+
+    /// The set with one more agent, `recorder`: `bb record -o FILE` of every key, started right after the daemon
+    /// so it sees the others' first writes, and never restarted (a new recorder would start the file again).
+    pub fn with_recorder(mut self, file: &Path) -> Result<Self, String> {
+        let file =
+            std::path::absolute(file).map_err(|e| format!("--record {}: {e}", file.display()))?;
+        let at = self
+            .agents
+            .iter()
+            .position(|a| a.daemon)
+            .map_or(0, |i| i + 1);
+        let policy = Policy {
+            restart: RestartPolicy::Never,
+            backoff_initial: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(5),
+            min_uptime: Duration::from_secs(1),
+            max_restarts: 0,
+            window: Duration::from_secs(60),
+        };
+        let recorder = AgentSpec {
+            name: "recorder".into(),
+            command: CommandSpec {
+                program: "bb".into(),
+                args: vec!["record".into(), "-o".into(), file.display().to_string()],
+            },
+            env: BTreeMap::new(),
+            policy,
+            daemon: false,
+            cpus: Vec::new(),
+        };
+        if self.agent(&recorder.name).is_ok() {
+            return Err("the process set already has an agent called recorder".into());
+        }
+        self.agents.insert(at, recorder);
+        Ok(self)
+    }
 }
 
 /// "no agent called X (agents: …)".

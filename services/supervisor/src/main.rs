@@ -42,6 +42,13 @@ struct SetArgs {
     /// Apply the overrides of `[profiles.NAME]`.
     #[arg(long)]
     profile: Option<String>,
+    /// Record every key of the domain into this MCAP file while the set runs (`bb record`, as agent
+    /// `recorder`; `bb info FILE` and `bb play FILE` read it).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// Leave this agent out (repeatable), e.g. the camera and the listener while `bb play` writes their keys.
+    #[arg(long, value_name = "NAME")]
+    without: Vec<String>,
 }
 
 impl SetArgs {
@@ -158,7 +165,14 @@ fn config_path(given: Option<&Path>) -> anyhow::Result<PathBuf> {
 
 fn load(set: &SetArgs) -> anyhow::Result<supervisor::ProcessSet> {
     let path = config_path(set.config.as_deref())?;
-    Ok(supervisor::load(&path, set.profile().as_deref())?)
+    let mut loaded = supervisor::load(&path, set.profile().as_deref())?;
+    for name in &set.without {
+        loaded = loaded.without(name).map_err(anyhow::Error::msg)?;
+    }
+    if let Some(file) = &set.record {
+        loaded = loaded.with_recorder(file).map_err(anyhow::Error::msg)?;
+    }
+    Ok(loaded)
 }
 
 /// Warns about every agent whose binary cannot be found; returns how many.
@@ -241,6 +255,12 @@ fn up(domain: &Domain, args: &SetArgs, foreground: bool) -> anyhow::Result<u8> {
         .arg(&set.path);
     if let Some(p) = &set.profile {
         cmd.args(["--profile", p]);
+    }
+    if let Some(file) = &args.record {
+        cmd.arg("--record").arg(std::path::absolute(file)?);
+    }
+    for name in &args.without {
+        cmd.args(["--without", name]);
     }
     cmd.stdin(Stdio::null())
         .stdout(log)
