@@ -18,12 +18,14 @@ mod cosine;
 mod kernel;
 mod paper;
 mod store;
+mod views;
 mod whiten;
 
 pub use associations::{Associations, MAX_NAME_BYTES};
 pub use cosine::{CosineConfig, CosineMemory, NoIdeaRule};
 pub use paper::{decodable_names, PaperConfig, PaperMemory};
 pub use store::{MemoryStore, StoreError, FORMAT_VERSION};
+pub use views::{select_views, teach_views, ViewSelection, ViewsTaught};
 
 use serde::{Deserialize, Serialize};
 
