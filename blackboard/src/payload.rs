@@ -168,14 +168,14 @@ pub struct PayloadView<'r, P: PayloadType> {
     entry: EntryHeader,
 }
 
-impl<P: PayloadType> PayloadView<'_, P> {
+impl<'r, P: PayloadType> PayloadView<'r, P> {
     /// The payload's own header (frame size, feature dimension, …).
-    pub fn header(&self) -> &P::Header {
+    pub fn header(&self) -> &'r P::Header {
         self.sample.user_header()
     }
 
     /// The elements, in shared memory.
-    pub fn data(&self) -> &[P::Elem] {
+    pub fn data(&self) -> &'r [P::Elem] {
         self.sample.payload()
     }
 
@@ -197,19 +197,12 @@ pub struct SharedPayload<P: PayloadType> {
 }
 
 impl<P: PayloadType> SharedPayload<P> {
-    /// The payload's own header.
-    pub fn header(&self) -> &P::Header {
-        self.sample.user_header()
-    }
-
-    /// The elements, in shared memory.
-    pub fn data(&self) -> &[P::Elem] {
-        self.sample.payload()
-    }
-
-    /// The table entry that made it current.
-    pub fn entry(&self) -> &EntryHeader {
-        &self.entry
+    /// The payload, as [`PayloadReader::latest`] gives it.
+    pub fn view(&self) -> PayloadView<'_, P> {
+        PayloadView {
+            sample: &self.sample,
+            entry: self.entry,
+        }
     }
 }
 

@@ -44,36 +44,52 @@ unsafe fn for_ports(space: &Space) -> &'static Space {
     unsafe { &*(space as *const Space) }
 }
 
+/// The port of `key` in `map`, made by `make` on first use.
+fn port<'m, T>(
+    map: &'m mut HashMap<String, T>,
+    space: &Space,
+    key: &str,
+    make: impl FnOnce(&'static Space) -> blackboard::Result<T>,
+) -> PyResult<&'m mut T> {
+    if !map.contains_key(key) {
+        // SAFETY: see `for_ports`.
+        let made = make(unsafe { for_ports(space) }).or_py()?;
+        map.insert(key.to_owned(), made);
+    }
+    map.get_mut(key)
+        .ok_or_else(|| bad(format!("no port of {key}")))
+}
+
 fn reader<'m, P: PayloadType>(
     map: &'m mut Readers<P>,
     space: &Space,
     key: &str,
 ) -> PyResult<&'m mut PayloadReader<'static, P>> {
-    if !map.contains_key(key) {
-        // SAFETY: see `for_ports`.
-        let r = unsafe { for_ports(space) }
-            .payload_reader::<P>(key)
-            .or_py()?;
-        map.insert(key.to_owned(), r);
-    }
-    map.get_mut(key)
-        .ok_or_else(|| bad(format!("no reader of {key}")))
+    port(map, space, key, |s| s.payload_reader::<P>(key))
 }
 
-fn writer<'m, P: PayloadType>(
-    map: &'m mut Writers<P>,
-    space: &Space,
-    key: &str,
-) -> PyResult<&'m mut PayloadWriter<'static, P>> {
-    if !map.contains_key(key) {
-        // SAFETY: see `for_ports`.
-        let w = unsafe { for_ports(space) }
-            .payload_writer::<P>(key)
-            .or_py()?;
-        map.insert(key.to_owned(), w);
-    }
-    map.get_mut(key)
-        .ok_or_else(|| bad(format!("no writer of {key}")))
+/// Publishes `src` with `header` through `writer` (one copy, into the loaned sample) and returns the verdict.
+fn publish<P: PayloadType>(
+    py: Python<'_>,
+    writer: &mut PayloadWriter<'static, P>,
+    src: &Bound<'_, PyArrayDyn<P::Elem>>,
+    header: P::Header,
+    options: blackboard::WriteOptions,
+) -> PyResult<Py<PyAny>>
+where
+    P::Elem: numpy::Element,
+{
+    let readonly = src.try_readonly().map_err(|e| bad(e.to_string()))?;
+    let src = readonly.as_array();
+    let verdict = writer
+        .write_with(src.len(), options, |h, elems| {
+            let tag = *P::tag(h);
+            *h = header;
+            *P::tag_mut(h) = tag;
+            fill_from(elems, &src);
+        })
+        .or_py()?;
+    outcome(py, verdict)
 }
 
 enum Held {
@@ -89,20 +105,32 @@ pub struct Payload {
     held: Held,
 }
 
+impl Held {
+    /// The payload if it is of kind `P`.
+    fn shared<P: PayloadType>(&self) -> Option<&SharedPayload<P>> {
+        let any: &dyn std::any::Any = match self {
+            Held::Frame(p) => p,
+            Held::Features(p) => p,
+            Held::Audio(p) => p,
+        };
+        any.downcast_ref()
+    }
+}
+
 impl Payload {
-    fn entry(&self) -> &shared::EntryHeader {
+    fn entry(&self) -> shared::EntryHeader {
         match &self.held {
-            Held::Frame(p) => p.entry(),
-            Held::Features(p) => p.entry(),
-            Held::Audio(p) => p.entry(),
+            Held::Frame(p) => *p.view().entry(),
+            Held::Features(p) => *p.view().entry(),
+            Held::Audio(p) => *p.view().entry(),
         }
     }
 
     fn tag(&self) -> shared::payload::PayloadTag {
         match &self.held {
-            Held::Frame(p) => *Frame::tag(p.header()),
-            Held::Features(p) => *Features::tag(p.header()),
-            Held::Audio(p) => *Audio::tag(p.header()),
+            Held::Frame(p) => *Frame::tag(p.view().header()),
+            Held::Features(p) => *Features::tag(p.view().header()),
+            Held::Audio(p) => *Audio::tag(p.view().header()),
         }
     }
 }
@@ -114,30 +142,39 @@ impl Payload {
     /// tag (origin, seq, written_ns).
     #[getter]
     fn header<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        match &self.held {
+        let fields: Vec<(&str, u64)> = match &self.held {
             Held::Frame(p) => {
-                let h = p.header();
-                d.set_item("width", h.width)?;
-                d.set_item("height", h.height)?;
-                d.set_item("format", h.format)?;
-                d.set_item("frame_seq", h.frame_seq)?;
-                d.set_item("captured_ns", h.captured_ns)?;
+                let h = p.view().header();
+                let (width, height, format) = (h.width.into(), h.height.into(), h.format.into());
+                vec![("width", width), ("height", height), ("format", format)]
+                    .into_iter()
+                    .chain([("frame_seq", h.frame_seq), ("captured_ns", h.captured_ns)])
+                    .collect()
             }
             Held::Features(p) => {
-                let h = p.header();
-                d.set_item("dim", h.dim)?;
-                d.set_item("frame_seq", h.frame_seq)?;
-                d.set_item("frame_captured_ns", h.frame_captured_ns)?;
-                d.set_item("model", h.model.as_str())?;
+                let h = p.view().header();
+                let at = [
+                    ("frame_seq", h.frame_seq),
+                    ("frame_captured_ns", h.frame_captured_ns),
+                ];
+                std::iter::once(("dim", h.dim.into())).chain(at).collect()
             }
             Held::Audio(p) => {
-                let h = p.header();
-                d.set_item("sample_rate", h.sample_rate)?;
-                d.set_item("candidate", h.candidate)?;
-                d.set_item("start_ns", h.start_ns)?;
-                d.set_item("end_ns", h.end_ns)?;
+                let h = p.view().header();
+                let (rate, candidate) = (h.sample_rate.into(), h.candidate.into());
+                let span = [("start_ns", h.start_ns), ("end_ns", h.end_ns)];
+                [("sample_rate", rate), ("candidate", candidate)]
+                    .into_iter()
+                    .chain(span)
+                    .collect()
             }
+        };
+        let d = PyDict::new(py);
+        for (name, value) in fields {
+            d.set_item(name, value)?;
+        }
+        if let Held::Features(p) = &self.held {
+            d.set_item("model", p.view().header().model.as_str())?;
         }
         let tag = self.tag();
         d.set_item("origin", tag.origin)?;
@@ -216,6 +253,29 @@ fn fill_from<T: Copy>(dst: &mut [T], src: &numpy::ndarray::ArrayViewD<'_, T>) {
     }
 }
 
+/// An array read from the blackboard, or `None` when the entry is not valid.
+type MaybeArray<'py> = PyResult<Option<Bound<'py, PyAny>>>;
+
+/// The current payload of a one-dimensional kind (features, audio) as an array over its sample.
+fn read_vector<'py, P: PayloadType>(
+    py: Python<'py>,
+    reader: &mut PayloadReader<'static, P>,
+    hold: fn(SharedPayload<P>) -> Held,
+) -> MaybeArray<'py>
+where
+    P::Elem: numpy::Element,
+{
+    let Some(p) = reader.latest_shared().or_py()? else {
+        return Ok(None);
+    };
+    let array = array_over(py, hold(p), |held| {
+        held.shared::<P>()
+            .map(|p| ArrayView1::from(p.view().data()))
+            .ok_or_else(|| bad("not this kind of payload"))
+    })?;
+    Ok(Some(array))
+}
+
 fn now_or(ns: Option<u64>) -> u64 {
     ns.unwrap_or_else(clock::now_ns)
 }
@@ -230,22 +290,19 @@ impl PySpace {
         py: Python<'py>,
         key: &str,
     ) -> PyResult<Option<Bound<'py, PyAny>>> {
-        let space = self.space.get();
-        let Some(p) = reader(&mut self.ports.frames_in, space, key)?
-            .latest_shared()
-            .or_py()?
-        else {
+        let current = reader(&mut self.ports.frames_in, self.space.get(), key)?;
+        let Some(p) = current.latest_shared().or_py()? else {
             return Ok(None);
         };
         let array = array_over(py, Held::Frame(p), |held| {
             let Held::Frame(p) = held else {
                 return Err(bad("not a frame"));
             };
-            let h = p.header();
-            h.check(p.data().len())
+            let (h, data) = (p.view().header(), p.view().data());
+            h.check(data.len())
                 .map_err(|e| bad(format!("frame of {key}: {e}")))?;
             let shape = (h.height as usize, h.width as usize, 3);
-            ArrayView3::from_shape(shape, &p.data()[..h.byte_len()])
+            ArrayView3::from_shape(shape, &data[..h.byte_len()])
                 .map_err(|e| bad(format!("frame of {key}: {e}")))
         })?;
         Ok(Some(array))
@@ -253,61 +310,31 @@ impl PySpace {
 
     /// The current feature vector of `key` as a read-only float32 array over the sample, or `None`.
     #[pyo3(signature = (key = keys::FEATURES))]
-    fn read_features<'py>(
-        &mut self,
-        py: Python<'py>,
-        key: &str,
-    ) -> PyResult<Option<Bound<'py, PyAny>>> {
-        let space = self.space.get();
-        let Some(p) = reader(&mut self.ports.features_in, space, key)?
-            .latest_shared()
-            .or_py()?
-        else {
-            return Ok(None);
-        };
-        Ok(Some(array_over(py, Held::Features(p), |held| {
-            let Held::Features(p) = held else {
-                return Err(bad("not features"));
-            };
-            Ok(ArrayView1::from(p.data()))
-        })?))
+    fn read_features<'py>(&mut self, py: Python<'py>, key: &str) -> MaybeArray<'py> {
+        let features = reader(&mut self.ports.features_in, self.space.get(), key)?;
+        read_vector(py, features, Held::Features)
     }
 
     /// The current audio of `key` (an utterance) as a read-only int16 array over the sample, or `None`.
     #[pyo3(signature = (key = keys::AUDIO))]
-    fn read_audio<'py>(
-        &mut self,
-        py: Python<'py>,
-        key: &str,
-    ) -> PyResult<Option<Bound<'py, PyAny>>> {
-        let space = self.space.get();
-        let Some(p) = reader(&mut self.ports.audio_in, space, key)?
-            .latest_shared()
-            .or_py()?
-        else {
-            return Ok(None);
-        };
-        Ok(Some(array_over(py, Held::Audio(p), |held| {
-            let Held::Audio(p) = held else {
-                return Err(bad("not audio"));
-            };
-            Ok(ArrayView1::from(p.data()))
-        })?))
+    fn read_audio<'py>(&mut self, py: Python<'py>, key: &str) -> MaybeArray<'py> {
+        let audio = reader(&mut self.ports.audio_in, self.space.get(), key)?;
+        read_vector(py, audio, Held::Audio)
     }
 
     /// Writes a frame: `frame` is an H×W×3 uint8 array (RGB), copied once into a sample loaned from this
     /// process's shared memory, which readers then read in place. Returns `Accepted` or `Refused`.
-    #[pyo3(signature = (frame, key = keys::CAMERA, validity = None, priority = 1.0, frame_seq = None, captured_ns = None))]
+    #[pyo3(signature = (frame, frame_seq = None, captured_ns = None, key = keys::CAMERA, validity = None, priority = 1.0))]
     #[allow(clippy::too_many_arguments)]
     fn write_frame(
         &mut self,
         py: Python<'_>,
         frame: &Bound<'_, PyAny>,
+        frame_seq: Option<u64>,
+        captured_ns: Option<u64>,
         key: &str,
         validity: Option<f64>,
         priority: f64,
-        frame_seq: Option<u64>,
-        captured_ns: Option<u64>,
     ) -> PyResult<Py<PyAny>> {
         let what = "write_frame takes a uint8 array of shape (height, width, 3)";
         let array = array_arg::<u8>(frame, what)?;
@@ -319,37 +346,26 @@ impl PySpace {
         let (Ok(h32), Ok(w32)) = (u32::try_from(height), u32::try_from(width)) else {
             return Err(bad(format!("frame of {width}×{height} is too large")));
         };
-        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
-        let src = readonly.as_array();
-        let options = options_of(key, validity, priority);
-        let space = self.space.get();
-        let w = writer(&mut self.ports.frames_out, space, key)?;
-        let seq = frame_seq.unwrap_or(0);
-        let header = FrameHeader::rgb(w32, h32, seq, now_or(captured_ns));
-        let verdict = w
-            .write_with(src.len(), options, |h, elems| {
-                let tag = h.tag;
-                *h = header;
-                h.tag = tag;
-                fill_from(elems, &src);
-            })
-            .or_py()?;
-        outcome(py, verdict)
+        let header = FrameHeader::rgb(w32, h32, frame_seq.unwrap_or(0), now_or(captured_ns));
+        let out = port(&mut self.ports.frames_out, self.space.get(), key, |s| {
+            s.payload_writer::<Frame>(key)
+        })?;
+        publish(py, out, &array, header, options_of(key, validity, priority))
     }
 
     /// Writes a feature vector (1-D float32) with the frame it came from and the model's name.
-    #[pyo3(signature = (features, key = keys::FEATURES, validity = None, priority = 1.0, frame_seq = 0, frame_captured_ns = 0, model = ""))]
+    #[pyo3(signature = (features, model = "", frame_seq = 0, frame_captured_ns = 0, key = keys::FEATURES, validity = None, priority = 1.0))]
     #[allow(clippy::too_many_arguments)]
     fn write_features(
         &mut self,
         py: Python<'_>,
         features: &Bound<'_, PyAny>,
+        model: &str,
+        frame_seq: u64,
+        frame_captured_ns: u64,
         key: &str,
         validity: Option<f64>,
         priority: f64,
-        frame_seq: u64,
-        frame_captured_ns: u64,
-        model: &str,
     ) -> PyResult<Py<PyAny>> {
         let array = array_arg::<f32>(features, "write_features takes a 1-D float32 array")?;
         if array.ndim() != 1 {
@@ -359,36 +375,27 @@ impl PySpace {
             )));
         }
         let dim = u32::try_from(array.len()).map_err(|_| bad("feature vector too long"))?;
-        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
-        let src = readonly.as_array();
         let header = FeatureHeader::new(dim, frame_seq, frame_captured_ns, model);
-        let options = options_of(key, validity, priority);
-        let space = self.space.get();
-        let verdict = writer(&mut self.ports.features_out, space, key)?
-            .write_with(src.len(), options, |h, elems| {
-                let tag = h.tag;
-                *h = header;
-                h.tag = tag;
-                fill_from(elems, &src);
-            })
-            .or_py()?;
-        outcome(py, verdict)
+        let out = port(&mut self.ports.features_out, self.space.get(), key, |s| {
+            s.payload_writer::<Features>(key)
+        })?;
+        publish(py, out, &array, header, options_of(key, validity, priority))
     }
 
     /// Writes audio: 1-D int16 samples at `sample_rate` Hz (an utterance from `start_ns` to `end_ns`, monotonic
     /// ns; by default ending now).
-    #[pyo3(signature = (samples, key = keys::AUDIO, validity = None, priority = 1.0, sample_rate = 16000, start_ns = None, end_ns = None))]
+    #[pyo3(signature = (samples, sample_rate = 16000, start_ns = None, end_ns = None, key = keys::AUDIO, validity = None, priority = 1.0))]
     #[allow(clippy::too_many_arguments)]
     fn write_audio(
         &mut self,
         py: Python<'_>,
         samples: &Bound<'_, PyAny>,
-        key: &str,
-        validity: Option<f64>,
-        priority: f64,
         sample_rate: u32,
         start_ns: Option<u64>,
         end_ns: Option<u64>,
+        key: &str,
+        validity: Option<f64>,
+        priority: f64,
     ) -> PyResult<Py<PyAny>> {
         let array = array_arg::<i16>(samples, "write_audio takes a 1-D int16 array")?;
         if array.ndim() != 1 || sample_rate == 0 {
@@ -397,22 +404,13 @@ impl PySpace {
                 array.shape()
             )));
         }
-        let readonly = array.try_readonly().map_err(|e| bad(e.to_string()))?;
-        let src = readonly.as_array();
         let end = now_or(end_ns);
-        let length_ns = (src.len() as u64).saturating_mul(1_000_000_000) / u64::from(sample_rate);
+        let length_ns = (array.len() as u64).saturating_mul(1_000_000_000) / u64::from(sample_rate);
         let start = start_ns.unwrap_or(end.saturating_sub(length_ns));
         let header = AudioHeader::new(sample_rate, start, end);
-        let options = options_of(key, validity, priority);
-        let space = self.space.get();
-        let verdict = writer(&mut self.ports.audio_out, space, key)?
-            .write_with(src.len(), options, |h, elems| {
-                let tag = h.tag;
-                *h = header;
-                h.tag = tag;
-                fill_from(elems, &src);
-            })
-            .or_py()?;
-        outcome(py, verdict)
+        let out = port(&mut self.ports.audio_out, self.space.get(), key, |s| {
+            s.payload_writer::<Audio>(key)
+        })?;
+        publish(py, out, &array, header, options_of(key, validity, priority))
     }
 }

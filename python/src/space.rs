@@ -55,16 +55,28 @@ pub struct Accepted {
     expires_ns: u64,
 }
 
-#[pymethods]
-impl Accepted {
-    fn __bool__(&self) -> bool {
-        true
-    }
+/// `__bool__` (the verdict) and `__repr__` of a verdict class.
+macro_rules! verdict_methods {
+    ($class:ident, $truth:expr, $field:ident) => {
+        #[pymethods]
+        impl $class {
+            fn __bool__(&self) -> bool {
+                $truth
+            }
 
-    fn __repr__(&self) -> String {
-        format!("Accepted(seq={})", self.seq)
-    }
+            fn __repr__(&self) -> String {
+                format!(
+                    "{}({}={})",
+                    stringify!($class),
+                    stringify!($field),
+                    self.$field
+                )
+            }
+        }
+    };
 }
+
+verdict_methods!(Accepted, true, seq);
 
 /// A write the daemon refused (a valid entry of higher priority holds the key); false in a boolean context.
 #[pyclass(module = "whatisthis", frozen, get_all)]
@@ -75,16 +87,7 @@ pub struct Refused {
     held_until_ns: u64,
 }
 
-#[pymethods]
-impl Refused {
-    fn __bool__(&self) -> bool {
-        false
-    }
-
-    fn __repr__(&self) -> String {
-        format!("Refused(held_priority={})", self.held_priority)
-    }
-}
+verdict_methods!(Refused, false, held_priority);
 
 /// The daemon's verdict as a Python object.
 pub fn outcome(py: Python<'_>, outcome: WriteOutcome) -> PyResult<Py<PyAny>> {

@@ -51,12 +51,9 @@ class Payload:
     def header(self) -> dict[str, Union[int, str]]:
         """The payload's header (frame: width, height, frame_seq, captured_ns; features: dim, frame_seq,
         frame_captured_ns, model; audio: sample_rate, candidate, start_ns, end_ns) and the writer's tag."""
-    @property
-    def entry_seq(self) -> int: ...
-    @property
-    def priority(self) -> float: ...
-    @property
-    def writer(self) -> str: ...
+    entry_seq: int  # the entry's sequence number when it was current
+    priority: float
+    writer: str
 
 class Trigger:
     """Wakes on the accepted writes of one key."""
@@ -93,12 +90,9 @@ class Space:
     ) -> None:
         """`name`: the agent's name (the writer of its entries); `domain`: default WHATISTHIS_DOMAIN or
         "default"; `wait`: seconds to wait for the daemon (None: until it comes), else DaemonUnavailable."""
-    @property
-    def domain(self) -> str: ...
-    @property
-    def name(self) -> str: ...
-    @property
-    def client_id(self) -> int: ...
+    domain: str
+    name: str
+    client_id: int
     def read(self, key: str, default: Optional[Value] = None) -> Optional[Value]:
         """The value if the entry is valid, else `default` (the paper's read). KeyError for a bad key name."""
     def write(
@@ -119,32 +113,17 @@ class Space:
     def read_features(self, key: str = "features") -> Optional[npt.NDArray[np.float32]]: ...
     def read_audio(self, key: str = "audio") -> Optional[npt.NDArray[np.int16]]: ...
     def write_frame(
-        self,
-        frame: npt.NDArray[np.uint8],
-        key: str = "camera",
-        validity: Optional[float] = None,
-        priority: float = 1.0,
-        frame_seq: Optional[int] = None,
-        captured_ns: Optional[int] = None,
+        self, frame: npt.NDArray[np.uint8], frame_seq: Optional[int] = None, captured_ns: Optional[int] = None,
+        key: str = "camera", validity: Optional[float] = None, priority: float = 1.0,
     ) -> Union[Accepted, Refused]:
         """Writes an H×W×3 uint8 (RGB) frame, copied once into a loaned shared-memory sample."""
     def write_features(
-        self,
-        features: npt.NDArray[np.float32],
-        key: str = "features",
-        validity: Optional[float] = None,
-        priority: float = 1.0,
-        frame_seq: int = 0,
-        frame_captured_ns: int = 0,
-        model: str = "",
-    ) -> Union[Accepted, Refused]: ...
+        self, features: npt.NDArray[np.float32], model: str = "", frame_seq: int = 0, frame_captured_ns: int = 0,
+        key: str = "features", validity: Optional[float] = None, priority: float = 1.0,
+    ) -> Union[Accepted, Refused]:
+        """Writes a 1-D float32 feature vector with the model's name and the frame it came from."""
     def write_audio(
-        self,
-        samples: npt.NDArray[np.int16],
-        key: str = "audio",
-        validity: Optional[float] = None,
-        priority: float = 1.0,
-        sample_rate: int = 16000,
-        start_ns: Optional[int] = None,
-        end_ns: Optional[int] = None,
-    ) -> Union[Accepted, Refused]: ...
+        self, samples: npt.NDArray[np.int16], sample_rate: int = 16000, start_ns: Optional[int] = None,
+        end_ns: Optional[int] = None, key: str = "audio", validity: Optional[float] = None, priority: float = 1.0,
+    ) -> Union[Accepted, Refused]:
+        """Writes 1-D int16 audio at `sample_rate` Hz (by default an utterance ending now)."""
