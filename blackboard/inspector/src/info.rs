@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
 
+use crate::entry::Content;
 use crate::mcap_file::{Cut, RecordingReader};
 
 #[derive(Default)]
@@ -52,7 +53,7 @@ pub fn summarise(path: &Path) -> anyhow::Result<Summary> {
         if kind == "none" {
             s.invalidations += 1;
         }
-        s.bytes += content_bytes(&r.content) as u64;
+        s.bytes += r.content.payload().map_or(0, |p| p.bytes()) as u64;
         s.last_ns = read.log_time;
         if !s.writers.contains(&r.stamp.writer) {
             s.writers.push(r.stamp.writer.clone());
@@ -100,66 +101,15 @@ pub fn entries(path: &Path, out: &mut impl std::io::Write) -> anyhow::Result<boo
     }
 }
 
-/// A small value as JSON, or a payload's length and CRC-32 (of the header fields that are not times, and the
-/// data).
-fn describe(c: &crate::mcap_file::Content) -> (serde_json::Value, serde_json::Value) {
-    use crate::mcap_file::Content;
-    let mut crc = crc32fast::Hasher::new();
-    let len = match c {
-        Content::Nothing => return (serde_json::Value::Null, serde_json::Value::Null),
-        Content::Small(v) => return (v.to_string().into(), serde_json::Value::Null),
-        Content::Frame {
-            width,
-            height,
-            frame_seq,
-            pixels,
-            ..
-        } => {
-            crc.update(&width.to_le_bytes());
-            crc.update(&height.to_le_bytes());
-            crc.update(&frame_seq.to_le_bytes());
-            crc.update(pixels);
-            pixels.len()
-        }
-        Content::Features {
-            frame_seq,
-            model,
-            values,
-            ..
-        } => {
-            crc.update(&frame_seq.to_le_bytes());
-            crc.update(model.as_bytes());
-            values.iter().for_each(|x| crc.update(&x.to_le_bytes()));
-            values.len()
-        }
-        Content::Audio {
-            sample_rate,
-            candidate,
-            start_ns,
-            end_ns,
-            samples,
-        } => {
-            crc.update(&sample_rate.to_le_bytes());
-            crc.update(&candidate.to_le_bytes());
-            // The utterance's length, which survives a replay's shift of its times.
-            crc.update(&end_ns.saturating_sub(*start_ns).to_le_bytes());
-            samples.iter().for_each(|x| crc.update(&x.to_le_bytes()));
-            samples.len()
-        }
-    };
-    (
-        serde_json::json!({ "len": len }),
-        format!("{:08x}", crc.finalize()).into(),
-    )
-}
-
-fn content_bytes(c: &crate::mcap_file::Content) -> usize {
-    use crate::mcap_file::Content;
-    match c {
-        Content::Nothing | Content::Small(_) => 0,
-        Content::Frame { pixels, .. } => pixels.len(),
-        Content::Features { values, .. } => values.len() * 4,
-        Content::Audio { samples, .. } => samples.len() * 2,
+/// A small value as JSON, or a payload's length and the digest of what a replay keeps of it.
+fn describe(c: &Content) -> (serde_json::Value, serde_json::Value) {
+    match (c, c.payload()) {
+        (_, Some(p)) => (
+            serde_json::json!({ "len": p.elements() }),
+            format!("{:08x}", p.digest()).into(),
+        ),
+        (Content::Small(v), None) => (v.to_string().into(), serde_json::Value::Null),
+        _ => (serde_json::Value::Null, serde_json::Value::Null),
     }
 }
 

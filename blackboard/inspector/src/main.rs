@@ -2,6 +2,7 @@
 //! `bb get` prints the value alone on stdout so scripts can use it; everything else is for people, or `--json`
 //! for machines.
 
+mod entry;
 mod info;
 mod mcap_file;
 mod play;
@@ -99,45 +100,9 @@ enum Command {
     },
     /// Records every accepted write of KEYS (default: every key) with its header into an MCAP file, until
     /// Ctrl-C, --duration or --max-size.
-    Record {
-        /// Keys to record (default: all, including keys first written while recording).
-        keys: Vec<String>,
-        /// The MCAP file to write.
-        #[arg(short, long)]
-        output: PathBuf,
-        /// Stop after this many seconds.
-        #[arg(long, value_parser = positive_secs)]
-        duration: Option<f64>,
-        /// Stop once the file reaches this size: bytes, or with a unit (500M, 2G).
-        #[arg(long, value_parser = byte_size)]
-        max_size: Option<u64>,
-        /// How chunks are compressed.
-        #[arg(long, value_enum, default_value_t = mcap_file::Compression::Zstd)]
-        compression: mcap_file::Compression,
-        /// The summary at the end as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Record(record::Options),
     /// Writes a recording's entries into the domain with their priorities and validities, at the recorded pace.
-    Play {
-        /// The MCAP file `bb record` wrote.
-        file: PathBuf,
-        /// Only these keys (comma-separated; default: all).
-        #[arg(long, value_delimiter = ',')]
-        keys: Vec<String>,
-        /// Not these keys (comma-separated).
-        #[arg(long, value_delimiter = ',')]
-        skip_keys: Vec<String>,
-        /// Only the writes of these agents (comma-separated writer names, e.g. camera,listener).
-        #[arg(long, value_delimiter = ',')]
-        writers: Vec<String>,
-        /// Pace: a factor of the recorded one (1.0), or max for no pauses.
-        #[arg(long, default_value = "1.0", value_parser = play::parse_rate)]
-        rate: play::Rate,
-        /// Start again at the end until stopped.
-        #[arg(long = "loop")]
-        looping: bool,
-    },
+    Play(play::Options),
     /// Summarises a recording: keys, kinds, entries, rates, duration, whether it is complete.
     Info {
         /// The MCAP file.
@@ -245,42 +210,8 @@ fn run(args: Args) -> anyhow::Result<u8> {
             count,
             duration,
         } => watch(&space, &key, count, duration),
-        Command::Record {
-            keys,
-            output,
-            duration,
-            max_size,
-            compression,
-            json,
-        } => record::record(
-            &space,
-            &record::Options {
-                keys,
-                output,
-                duration,
-                max_size,
-                compression,
-                json,
-            },
-        ),
-        Command::Play {
-            file,
-            keys,
-            skip_keys,
-            writers,
-            rate,
-            looping,
-        } => play::play(
-            &space,
-            &play::Options {
-                file,
-                keys,
-                skip_keys,
-                writers,
-                rate,
-                looping,
-            },
-        ),
+        Command::Record(options) => record::record(&space, &options),
+        Command::Play(options) => play::play(&space, &options),
         Command::Info {
             file,
             json,

@@ -8,6 +8,7 @@
 //! `whatisthis.Entry`. A message's log time is the daemon's stamp on the write moved to the Unix epoch; the
 //! monotonic stamp itself is kept in the header, since that is the clock every process of a boot shares.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufReader, Seek, Write};
@@ -15,8 +16,10 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
+use shared::payload::{Audio, Features, Frame};
 use shared::value::{SmallValue, Value, ValueKind};
 
+use crate::entry::{Content, FrameMeta, Payload, Record, Stamp};
 use crate::protobuf::{self, Encoder, Field, FieldSpec, FileSpec, Type};
 
 /// The MCAP profile of a recording.
@@ -31,111 +34,18 @@ const IMAGE_SCHEMA: &str = "foxglove.RawImage";
 /// the image fields and leave it alone.
 const ENTRY_FIELD: u32 = 100;
 
-/// The blackboard's header of one accepted write.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Stamp {
-    /// The entry's sequence number after the write.
-    pub seq: u64,
-    /// When the daemon accepted it (monotonic ns).
-    pub written_ns: u64,
-    /// The validity the write asked for, ns; 0 for no expiry.
-    pub validity_ns: u64,
-    /// Its priority.
-    pub priority: f64,
-    /// The writing agent.
-    pub writer: String,
-    /// Its process id.
-    pub writer_pid: u32,
-}
-
-impl Stamp {
-    /// The validity in seconds as a write takes it (`None`: no expiry).
-    pub fn validity(&self) -> Option<f64> {
-        (self.validity_ns != 0).then(|| self.validity_ns as f64 / 1e9)
-    }
-}
-
-/// What one write held.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Content {
-    /// Nothing: the write invalidated the entry.
-    Nothing,
-    /// A small value.
-    Small(Value),
-    /// A camera frame, RGB.
-    Frame {
-        /// Width in pixels.
-        width: u32,
-        /// Height in pixels.
-        height: u32,
-        /// The camera's frame counter.
-        frame_seq: u64,
-        /// When it was captured (monotonic ns).
-        captured_ns: u64,
-        /// `height × width × 3` bytes.
-        pixels: Vec<u8>,
-    },
-    /// A feature vector.
-    Features {
-        /// `frame_seq` of its frame.
-        frame_seq: u64,
-        /// `captured_ns` of its frame.
-        frame_captured_ns: u64,
-        /// The model.
-        model: String,
-        /// The values.
-        values: Vec<f32>,
-    },
-    /// An utterance.
-    Audio {
-        /// Samples per second.
-        sample_rate: u32,
-        /// The candidate number of the header (0: none).
-        candidate: u32,
-        /// Time of the first sample (monotonic ns).
-        start_ns: u64,
-        /// Time just after the last sample (monotonic ns).
-        end_ns: u64,
-        /// Mono samples.
-        samples: Vec<i16>,
-    },
-}
-
-impl Content {
-    /// The entry kind the write had (`Nothing` for an invalidation).
-    pub fn kind(&self) -> ValueKind {
-        match self {
-            Self::Nothing => ValueKind::Nothing,
-            Self::Small(v) => v.kind(),
-            Self::Frame { .. } => ValueKind::Frame,
-            Self::Features { .. } => ValueKind::Features,
-            Self::Audio { .. } => ValueKind::Audio,
-        }
-    }
-}
-
-/// One accepted write of a key.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Record {
-    /// The key.
-    pub key: String,
-    /// Its header.
-    pub stamp: Stamp,
-    /// Its value.
-    pub content: Content,
-}
-
 /// What a message says besides a frame's pixels: the JSON of every message, and of a frame's entry field.
 #[derive(Serialize, Deserialize)]
-struct Header {
-    entry: Stamp,
+struct Header<'a> {
+    entry: Cow<'a, Stamp>,
     #[serde(flatten)]
-    body: Body,
+    body: Body<'a>,
 }
 
+/// A write's value as JSON, tagged with its kind; borrowed from the [`Content`] when written, owned when read.
 #[derive(Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
-enum Body {
+enum Body<'a> {
     None,
     Bool {
         value: bool,
@@ -147,7 +57,7 @@ enum Body {
         value: f64,
     },
     Text {
-        value: String,
+        value: Cow<'a, str>,
     },
     /// The face as people read it, and its two bytes, which say it exactly.
     Face {
@@ -155,81 +65,38 @@ enum Body {
         raw: Vec<u8>,
     },
     /// A frame's header; its pixels are the RawImage's.
-    Frame {
-        frame_seq: u64,
-        captured_ns: u64,
-    },
-    Features {
-        frame_seq: u64,
-        frame_captured_ns: u64,
-        model: String,
-        values: Vec<f32>,
-    },
-    Audio {
-        sample_rate: u32,
-        candidate: u32,
-        start_ns: u64,
-        end_ns: u64,
-        samples: Vec<i16>,
-    },
+    Frame(Cow<'a, FrameMeta>),
+    Features(Cow<'a, Payload<Features>>),
+    Audio(Cow<'a, Payload<Audio>>),
 }
 
-fn body_of(content: &Content) -> anyhow::Result<Body> {
+fn body_of(content: &Content) -> anyhow::Result<Body<'_>> {
     Ok(match content {
         Content::Nothing => Body::None,
         Content::Small(Value::Bool(value)) => Body::Bool { value: *value },
         Content::Small(Value::Int(value)) => Body::Int { value: *value },
         Content::Small(Value::Float(value)) => Body::Float { value: *value },
         Content::Small(Value::Text(value)) => Body::Text {
-            value: value.clone(),
+            value: Cow::Borrowed(value),
         },
         Content::Small(v @ Value::Face(_)) => Body::Face {
             value: v.to_string(),
             raw: v.encode()?.as_bytes().to_vec(),
         },
-        Content::Frame {
-            frame_seq,
-            captured_ns,
-            ..
-        } => Body::Frame {
-            frame_seq: *frame_seq,
-            captured_ns: *captured_ns,
-        },
-        Content::Features {
-            frame_seq,
-            frame_captured_ns,
-            model,
-            values,
-        } => Body::Features {
-            frame_seq: *frame_seq,
-            frame_captured_ns: *frame_captured_ns,
-            model: model.clone(),
-            values: values.clone(),
-        },
-        Content::Audio {
-            sample_rate,
-            candidate,
-            start_ns,
-            end_ns,
-            samples,
-        } => Body::Audio {
-            sample_rate: *sample_rate,
-            candidate: *candidate,
-            start_ns: *start_ns,
-            end_ns: *end_ns,
-            samples: samples.clone(),
-        },
+        Content::Frame(p) => Body::Frame(Cow::Borrowed(&p.meta)),
+        Content::Features(p) => Body::Features(Cow::Borrowed(p)),
+        Content::Audio(p) => Body::Audio(Cow::Borrowed(p)),
     })
 }
 
-/// The content a message's body describes; `image` is a frame's (width, height, pixels).
-fn content_of(body: Body, image: Option<(u32, u32, Vec<u8>)>) -> anyhow::Result<Content> {
+/// The content a message's body describes; `pixels` are a frame's.
+fn content_of(body: Body<'_>, pixels: Option<Vec<u8>>) -> anyhow::Result<Content> {
     Ok(match body {
         Body::None => Content::Nothing,
         Body::Bool { value } => Content::Small(Value::Bool(value)),
         Body::Int { value } => Content::Small(Value::Int(value)),
         Body::Float { value } => Content::Small(Value::Float(value)),
-        Body::Text { value } => Content::Small(Value::Text(value)),
+        Body::Text { value } => Content::Small(Value::Text(value.into_owned())),
         Body::Face { value, raw } => {
             let bytes = SmallValue::from_raw(&raw)?;
             Content::Small(
@@ -237,54 +104,19 @@ fn content_of(body: Body, image: Option<(u32, u32, Vec<u8>)>) -> anyhow::Result<
                     .with_context(|| format!("face {value:?}: its bytes {raw:?} are not a face"))?,
             )
         }
-        Body::Frame {
-            frame_seq,
-            captured_ns,
-        } => {
-            let Some((width, height, pixels)) = image else {
+        Body::Frame(meta) => {
+            let Some(data) = pixels else {
                 bail!("a frame outside a {IMAGE_SCHEMA} message");
             };
-            let expected = (width as usize)
-                .checked_mul(height as usize)
-                .and_then(|n| n.checked_mul(3));
-            if expected != Some(pixels.len()) {
-                bail!(
-                    "a {width}×{height} RGB frame holds {} bytes, not {expected:?}",
-                    pixels.len()
-                );
-            }
-            Content::Frame {
-                width,
-                height,
-                frame_seq,
-                captured_ns,
-                pixels,
-            }
+            let frame = Payload::<Frame> {
+                meta: meta.into_owned(),
+                data,
+            };
+            frame.check().map_err(anyhow::Error::msg)?;
+            Content::Frame(frame)
         }
-        Body::Features {
-            frame_seq,
-            frame_captured_ns,
-            model,
-            values,
-        } => Content::Features {
-            frame_seq,
-            frame_captured_ns,
-            model,
-            values,
-        },
-        Body::Audio {
-            sample_rate,
-            candidate,
-            start_ns,
-            end_ns,
-            samples,
-        } => Content::Audio {
-            sample_rate,
-            candidate,
-            start_ns,
-            end_ns,
-            samples,
-        },
+        Body::Features(p) => Content::Features(p.into_owned()),
+        Body::Audio(p) => Content::Audio(p.into_owned()),
     })
 }
 
@@ -297,13 +129,13 @@ const TIMESTAMP: FileSpec = FileSpec {
         FieldSpec {
             name: "seconds",
             number: 1,
-            kind: Type::Int64,
+            kind: Type::INT64,
             type_name: None,
         },
         FieldSpec {
             name: "nanos",
             number: 2,
-            kind: Type::Int32,
+            kind: Type::INT32,
             type_name: None,
         },
     ],
@@ -319,49 +151,49 @@ const RAW_IMAGE: FileSpec = FileSpec {
         FieldSpec {
             name: "timestamp",
             number: 1,
-            kind: Type::Message,
+            kind: Type::MESSAGE,
             type_name: Some(".google.protobuf.Timestamp"),
         },
         FieldSpec {
             name: "frame_id",
             number: 7,
-            kind: Type::String,
+            kind: Type::STRING,
             type_name: None,
         },
         FieldSpec {
             name: "width",
             number: 2,
-            kind: Type::Fixed32,
+            kind: Type::FIXED32,
             type_name: None,
         },
         FieldSpec {
             name: "height",
             number: 3,
-            kind: Type::Fixed32,
+            kind: Type::FIXED32,
             type_name: None,
         },
         FieldSpec {
             name: "encoding",
             number: 4,
-            kind: Type::String,
+            kind: Type::STRING,
             type_name: None,
         },
         FieldSpec {
             name: "step",
             number: 5,
-            kind: Type::Fixed32,
+            kind: Type::FIXED32,
             type_name: None,
         },
         FieldSpec {
             name: "data",
             number: 6,
-            kind: Type::Bytes,
+            kind: Type::BYTES,
             type_name: None,
         },
         FieldSpec {
             name: "whatisthis_entry",
             number: ENTRY_FIELD,
-            kind: Type::String,
+            kind: Type::STRING,
             type_name: None,
         },
     ],
@@ -387,8 +219,7 @@ fn entry_json_schema() -> String {
             },
             "kind": {"type": "string", "enum": ["none", "bool", "int", "float", "text", "face", "features", "audio"]},
             "value": {},
-            "values": {"type": "array", "items": {"type": "number"}},
-            "samples": {"type": "array", "items": {"type": "integer"}}
+            "data": {"type": "array", "items": {"type": "number"}, "description": "features' values, audio's samples"}
         }
     })
     .to_string()
@@ -483,30 +314,26 @@ impl<W: Write + Seek> RecordingWriter<W> {
 
     /// Appends one accepted write; returns the bytes of its message.
     pub fn write(&mut self, record: &Record) -> anyhow::Result<usize> {
-        let frames = matches!(record.content, Content::Frame { .. });
+        let frames = matches!(record.content, Content::Frame(_));
         let channel_id = self.channel(&record.key, frames)?;
         let header = Header {
-            entry: record.stamp.clone(),
+            entry: Cow::Borrowed(&record.stamp),
             body: body_of(&record.content)?,
         };
         let json = serde_json::to_string(&header)?;
         let unix_ns = i128::from(record.stamp.written_ns) + self.epoch_offset_ns;
         let log_time = u64::try_from(unix_ns.max(0)).unwrap_or(u64::MAX);
         let data = match &record.content {
-            Content::Frame {
-                width,
-                height,
-                pixels,
-                ..
-            } => {
+            Content::Frame(frame) => {
                 let mut ts = Encoder::default();
                 ts.uint(1, log_time / 1_000_000_000)
                     .uint(2, log_time % 1_000_000_000);
+                let (width, pixels) = (frame.meta.width, &frame.data);
                 let mut m = Encoder::with_capacity(pixels.len() + json.len() + 64);
                 m.message(1, &ts)
                     .string(7, &record.key)
-                    .fixed32(2, *width)
-                    .fixed32(3, *height)
+                    .fixed32(2, width)
+                    .fixed32(3, frame.meta.height)
                     .string(4, "rgb8")
                     .fixed32(5, width.saturating_mul(3))
                     .bytes(6, pixels)
@@ -648,19 +475,17 @@ fn decode(message: &mcap::Message<'_>) -> anyhow::Result<Record> {
     };
     Ok(Record {
         key,
-        stamp: header.entry,
+        stamp: header.entry.into_owned(),
         content: content_of(header.body, image)?,
     })
 }
 
-type Image = (u32, u32, Vec<u8>);
-
-fn decode_image(data: &[u8]) -> anyhow::Result<(Header, Option<Image>)> {
-    let (mut width, mut height, mut pixels, mut entry) = (0, 0, None, None);
+fn decode_image(data: &[u8]) -> anyhow::Result<(Header<'static>, Option<Vec<u8>>)> {
+    let (mut size, mut pixels, mut entry) = ((0, 0), None, None);
     for (number, field) in protobuf::fields(data)? {
         match (number, field) {
-            (2, Field::Fixed32(w)) => width = w,
-            (3, Field::Fixed32(h)) => height = h,
+            (2, Field::Fixed32(w)) => size.0 = w,
+            (3, Field::Fixed32(h)) => size.1 = h,
             (4, Field::Bytes(e)) if e != b"rgb8" => {
                 bail!(
                     "image encoding {:?}: a recording holds rgb8",
@@ -676,12 +501,24 @@ fn decode_image(data: &[u8]) -> anyhow::Result<(Header, Option<Image>)> {
         entry.context("a RawImage without the whatisthis_entry field: not a recording's")?;
     let header: Header =
         serde_json::from_slice(entry).context("its whatisthis_entry is not a whatisthis entry")?;
-    Ok((header, pixels.map(|p| (width, height, p))))
+    if let Body::Frame(meta) = &header.body {
+        if (meta.width, meta.height) != size {
+            bail!(
+                "the RawImage is {}×{} but its entry says {}×{}",
+                size.0,
+                size.1,
+                meta.width,
+                meta.height
+            );
+        }
+    }
+    Ok((header, pixels))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::entry::{AudioMeta, FeatureMeta};
 
     fn stamp(seq: u64) -> Stamp {
         Stamp {
@@ -704,26 +541,32 @@ mod tests {
                 Value::parse_cli("mouth=open,expression=happy", Some(ValueKind::Face)).unwrap(),
             ),
             Content::Nothing,
-            Content::Frame {
-                width: 4,
-                height: 2,
-                frame_seq: 9,
-                captured_ns: 77,
-                pixels: (0..24).collect(),
-            },
-            Content::Features {
-                frame_seq: 9,
-                frame_captured_ns: 77,
-                model: "dinov2-s14".into(),
-                values: vec![0.1, -3.25e-7, f32::MAX],
-            },
-            Content::Audio {
-                sample_rate: 16_000,
-                candidate: 3,
-                start_ns: 5,
-                end_ns: 6,
-                samples: vec![i16::MIN, 0, i16::MAX],
-            },
+            Content::Frame(Payload {
+                meta: FrameMeta {
+                    width: 4,
+                    height: 2,
+                    frame_seq: 9,
+                    captured_ns: 77,
+                },
+                data: (0..24).collect(),
+            }),
+            Content::Features(Payload {
+                meta: FeatureMeta {
+                    frame_seq: 9,
+                    frame_captured_ns: 77,
+                    model: "dinov2-s14".into(),
+                },
+                data: vec![0.1, -3.25e-7, f32::MAX],
+            }),
+            Content::Audio(Payload {
+                meta: AudioMeta {
+                    sample_rate: 16_000,
+                    candidate: 3,
+                    start_ns: 5,
+                    end_ns: 6,
+                },
+                data: vec![i16::MIN, 0, i16::MAX],
+            }),
         ];
         contents
             .into_iter()

@@ -10,10 +10,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use blackboard::{PayloadWriter, Space, WriteOptions, WriteOutcome};
-use shared::payload::{Audio, AudioHeader, FeatureHeader, Features, Frame, FrameHeader};
+use shared::payload::{Audio, Features, Frame};
+use shared::value::ValueKind;
 use shared::{clock, keys};
 
-use crate::mcap_file::{Content, Cut, Read, Record, RecordingReader};
+use crate::entry::{Content, Payload, Record, Recorded};
+use crate::mcap_file::{Cut, Read, RecordingReader};
 
 /// How fast to play.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -38,18 +40,24 @@ pub fn parse_rate(s: &str) -> Result<Rate, String> {
 }
 
 /// What `bb play` was asked.
+#[derive(clap::Args, Debug)]
 pub struct Options {
-    /// The recording.
+    /// The MCAP file `bb record` wrote.
     pub file: PathBuf,
-    /// Only these keys (empty: every key).
+    /// Only these keys (comma-separated; default: all).
+    #[arg(long, value_delimiter = ',')]
     pub keys: Vec<String>,
-    /// Never these keys.
+    /// Not these keys (comma-separated).
+    #[arg(long, value_delimiter = ',')]
     pub skip_keys: Vec<String>,
-    /// Only the writes of these agents (empty: every writer).
+    /// Only the writes of these agents (comma-separated writer names, e.g. camera,listener).
+    #[arg(long, value_delimiter = ',')]
     pub writers: Vec<String>,
-    /// The pace.
+    /// Pace: a factor of the recorded one (1.0), or max for no pauses.
+    #[arg(long, default_value = "1.0", value_parser = parse_rate)]
     pub rate: Rate,
-    /// Start again at the end, until stopped.
+    /// Start again at the end until stopped.
+    #[arg(long = "loop")]
     pub looping: bool,
 }
 
@@ -59,13 +67,6 @@ impl Options {
             && !self.skip_keys.contains(&r.key)
             && (self.writers.is_empty() || self.writers.contains(&r.stamp.writer))
     }
-}
-
-/// A payload writer of one key.
-enum Writer<'s> {
-    Frame(PayloadWriter<'s, Frame>),
-    Features(PayloadWriter<'s, Features>),
-    Audio(PayloadWriter<'s, Audio>),
 }
 
 #[derive(Default)]
@@ -80,7 +81,7 @@ pub fn play(space: &Space, options: &Options) -> anyhow::Result<u8> {
     for k in options.keys.iter().chain(&options.skip_keys) {
         shared::KeyName::new(k)?;
     }
-    let mut writers: HashMap<String, Writer<'_>> = HashMap::new();
+    let mut writers = Writers::default();
     let mut counts = Counts::default();
     tracing::info!(
         "playing {} into domain {}",
@@ -115,7 +116,7 @@ pub fn play(space: &Space, options: &Options) -> anyhow::Result<u8> {
 fn play_once<'s>(
     space: &'s Space,
     options: &Options,
-    writers: &mut HashMap<String, Writer<'s>>,
+    writers: &mut Writers<'s>,
     counts: &mut Counts,
 ) -> anyhow::Result<bool> {
     let mut reader = RecordingReader::open(&options.file)?;
@@ -200,7 +201,7 @@ impl InOrder {
 fn check_kind(r: &Record) -> anyhow::Result<()> {
     let kind = r.content.kind();
     if let Some(spec) = keys::spec(&r.key) {
-        if kind != shared::value::ValueKind::Nothing && spec.kind != kind {
+        if kind != ValueKind::Nothing && spec.kind != kind {
             bail!(
                 "the recording holds {} for key {:?}, which the domain declares as {}: it was not recorded from \
                  this system (leave the key out with --skip-keys {})",
@@ -216,7 +217,7 @@ fn check_kind(r: &Record) -> anyhow::Result<()> {
 
 fn write<'s>(
     space: &'s Space,
-    writers: &mut HashMap<String, Writer<'s>>,
+    writers: &mut Writers<'s>,
     read: &Read,
 ) -> anyhow::Result<WriteOutcome> {
     let r = &read.record;
@@ -231,74 +232,50 @@ fn write<'s>(
         u64::try_from(shifted.max(0)).unwrap_or(u64::MAX)
     };
     let key = r.key.as_str();
+    let kind = r.content.kind();
+    if kind.is_payload() {
+        let first = *writers.kinds.entry(key.to_owned()).or_insert(kind);
+        if first != kind {
+            bail!(
+                "key {key:?} holds {} and {} in one recording: a key's channel carries one kind",
+                first.name(),
+                kind.name()
+            );
+        }
+    }
     Ok(match &r.content {
         Content::Nothing => space.with(None, r.stamp.priority).invalidate(key)?,
         Content::Small(v) => space.write_opts(key, v, options)?,
-        Content::Frame {
-            width,
-            height,
-            frame_seq,
-            captured_ns,
-            pixels,
-        } => {
-            let header = FrameHeader::rgb(*width, *height, *frame_seq, moved(*captured_ns));
-            match writer(writers, key, || {
-                Ok(Writer::Frame(space.payload_writer(key)?))
-            })? {
-                Writer::Frame(w) => w.write_slice(header, pixels, options)?,
-                _ => bail!("key {key:?} holds frames and another kind in one recording"),
-            }
-        }
-        Content::Features {
-            frame_seq,
-            frame_captured_ns,
-            model,
-            values,
-        } => {
-            let header = FeatureHeader::new(
-                values.len() as u32,
-                *frame_seq,
-                moved(*frame_captured_ns),
-                model,
-            );
-            match writer(writers, key, || {
-                Ok(Writer::Features(space.payload_writer(key)?))
-            })? {
-                Writer::Features(w) => w.write_slice(header, values, options)?,
-                _ => bail!("key {key:?} holds features and another kind in one recording"),
-            }
-        }
-        Content::Audio {
-            sample_rate,
-            candidate,
-            start_ns,
-            end_ns,
-            samples,
-        } => {
-            let header = AudioHeader::new(*sample_rate, moved(*start_ns), moved(*end_ns))
-                .with_candidate(*candidate);
-            match writer(writers, key, || {
-                Ok(Writer::Audio(space.payload_writer(key)?))
-            })? {
-                Writer::Audio(w) => w.write_slice(header, samples, options)?,
-                _ => bail!("key {key:?} holds audio and another kind in one recording"),
-            }
-        }
+        Content::Frame(p) => publish(space, &mut writers.frames, key, p, options, moved)?,
+        Content::Features(p) => publish(space, &mut writers.features, key, p, options, moved)?,
+        Content::Audio(p) => publish(space, &mut writers.audio, key, p, options, moved)?,
     })
 }
 
-/// The payload writer of `key`, made by `make` the first time.
-fn writer<'w, 's>(
-    writers: &'w mut HashMap<String, Writer<'s>>,
+/// The payload writers made so far, per key.
+#[derive(Default)]
+struct Writers<'s> {
+    frames: HashMap<String, PayloadWriter<'s, Frame>>,
+    features: HashMap<String, PayloadWriter<'s, Features>>,
+    audio: HashMap<String, PayloadWriter<'s, Audio>>,
+    /// The payload kind each key was first played with.
+    kinds: HashMap<String, ValueKind>,
+}
+
+/// Publishes `payload` on `key`'s channel (its writer made the first time) with its times moved.
+fn publish<'s, P: Recorded>(
+    space: &'s Space,
+    writers: &mut HashMap<String, PayloadWriter<'s, P>>,
     key: &str,
-    make: impl FnOnce() -> anyhow::Result<Writer<'s>>,
-) -> anyhow::Result<&'w mut Writer<'s>> {
-    if !writers.contains_key(key) {
-        writers.insert(key.to_owned(), make()?);
-    }
-    writers
-        .get_mut(key)
-        .context("the payload writer just made is not there")
+    payload: &Payload<P>,
+    options: WriteOptions,
+    moved: impl Fn(u64) -> u64,
+) -> anyhow::Result<WriteOutcome> {
+    let writer = match writers.entry(key.to_owned()) {
+        std::collections::hash_map::Entry::Occupied(w) => w.into_mut(),
+        std::collections::hash_map::Entry::Vacant(slot) => slot.insert(space.payload_writer(key)?),
+    };
+    Ok(writer.write_slice(payload.header(moved), &payload.data, options)?)
 }
 
 #[cfg(test)]

@@ -168,21 +168,17 @@ fn read_varint(b: &mut &[u8], at: usize) -> Result<u64, DecodeError> {
     Err(DecodeError::Varint(at))
 }
 
-/// Field types of `FieldDescriptorProto.Type` used here.
+/// A field type, by its number in `FieldDescriptorProto.Type`; the ones the schemas here use.
 #[derive(Clone, Copy)]
-pub enum Type {
-    /// `TYPE_INT64`.
-    Int64 = 3,
-    /// `TYPE_INT32`.
-    Int32 = 5,
-    /// `TYPE_FIXED32`.
-    Fixed32 = 7,
-    /// `TYPE_STRING`.
-    String = 9,
-    /// `TYPE_MESSAGE`.
-    Message = 11,
-    /// `TYPE_BYTES`.
-    Bytes = 12,
+pub struct Type(u64);
+
+impl Type {
+    pub const INT64: Self = Self(3);
+    pub const INT32: Self = Self(5);
+    pub const FIXED32: Self = Self(7);
+    pub const STRING: Self = Self(9);
+    pub const MESSAGE: Self = Self(11);
+    pub const BYTES: Self = Self(12);
 }
 
 /// One field of a message schema: name, number, type and, for a message field, its type's full name.
@@ -193,7 +189,7 @@ pub struct FieldSpec {
     pub number: u32,
     /// Field type.
     pub kind: Type,
-    /// For `Type::Message`: the type's full name with a leading dot (`.google.protobuf.Timestamp`).
+    /// For `Type::MESSAGE`: the type's full name with a leading dot (`.google.protobuf.Timestamp`).
     pub type_name: Option<&'static str>,
 }
 
@@ -227,7 +223,7 @@ pub fn descriptor_set(files: &[&FileSpec]) -> Vec<u8> {
             fd.string(1, field.name)
                 .uint(3, u64::from(field.number))
                 .uint(4, LABEL_OPTIONAL)
-                .uint(5, field.kind as u64);
+                .uint(5, field.kind.0);
             if let Some(t) = field.type_name {
                 fd.string(6, t);
             }

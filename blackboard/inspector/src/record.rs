@@ -17,21 +17,28 @@ use shared::payload::{Audio, Features, Frame};
 use shared::value::{Value, ValueKind};
 use shared::{keys, EntryHeader, EntrySlot};
 
-use crate::mcap_file::{Compression, Content, Record, RecordingWriter, Stamp};
+use crate::entry::{Content, Payload, Record, Recorded, Stamp};
+use crate::mcap_file::{Compression, RecordingWriter};
 
 /// What `bb record` was asked.
+#[derive(clap::Args, Debug)]
 pub struct Options {
-    /// Keys to record; empty: every key, including those first written while recording.
+    /// Keys to record (default: all, including keys first written while recording).
     pub keys: Vec<String>,
-    /// The file.
+    /// The MCAP file to write.
+    #[arg(short, long)]
     pub output: PathBuf,
     /// Stop after this many seconds.
+    #[arg(long, value_parser = crate::positive_secs)]
     pub duration: Option<f64>,
-    /// Stop once the file holds this many bytes.
+    /// Stop once the file reaches this size: bytes, or with a unit (500M, 2G).
+    #[arg(long, value_parser = crate::byte_size)]
     pub max_size: Option<u64>,
-    /// Chunk compression.
+    /// How chunks are compressed.
+    #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     pub compression: Compression,
-    /// Print the summary as JSON.
+    /// The summary at the end as JSON.
+    #[arg(long)]
     pub json: bool,
 }
 
@@ -408,48 +415,27 @@ fn read_content(
     }
     // The reader hands out the entry's current sample with the header that made it current, which may be a
     // write newer than `slot`: the gap is counted from that header.
-    Ok(match source {
-        Source::Small => None,
-        Source::Frame(r) => r.latest()?.and_then(|v| {
-            let h = v.header();
-            h.check(v.data().len()).ok()?;
-            Some((
-                *v.entry(),
-                Content::Frame {
-                    width: h.width,
-                    height: h.height,
-                    frame_seq: h.frame_seq,
-                    captured_ns: h.captured_ns,
-                    pixels: v.data().to_vec(),
-                },
-            ))
-        }),
-        Source::Features(r) => r.latest()?.map(|v| {
-            let h = v.header();
-            (
-                *v.entry(),
-                Content::Features {
-                    frame_seq: h.frame_seq,
-                    frame_captured_ns: h.frame_captured_ns,
-                    model: h.model.as_str().to_owned(),
-                    values: v.data().to_vec(),
-                },
-            )
-        }),
-        Source::Audio(r) => r.latest()?.map(|v| {
-            let h = v.header();
-            (
-                *v.entry(),
-                Content::Audio {
-                    sample_rate: h.sample_rate,
-                    candidate: h.candidate,
-                    start_ns: h.start_ns,
-                    end_ns: h.end_ns,
-                    samples: v.data().to_vec(),
-                },
-            )
-        }),
-    })
+    match source {
+        Source::Small => Ok(None),
+        Source::Frame(r) => take_sample(r, Content::Frame),
+        Source::Features(r) => take_sample(r, Content::Features),
+        Source::Audio(r) => take_sample(r, Content::Audio),
+    }
+}
+
+/// The channel's current sample with the header of the write that made it current; `None` when there is none,
+/// or when its header does not describe its data (no value to record).
+fn take_sample<P: Recorded>(
+    reader: &mut PayloadReader<'_, P>,
+    content: fn(Payload<P>) -> Content,
+) -> anyhow::Result<Option<(EntryHeader, Content)>> {
+    Ok(reader.latest()?.and_then(|v| {
+        P::check(v.header(), v.data().len()).ok()?;
+        Some((
+            *v.entry(),
+            content(Payload::of_sample(v.header(), v.data())),
+        ))
+    }))
 }
 
 fn stamp(h: &EntryHeader) -> Stamp {
