@@ -20,6 +20,28 @@ pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet channel standard deviations, RGB order.
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
+/// The feature choices every CNN file of `scripts/fetch-models` has besides its average pool `features`:
+/// (name suffix, output, dim). GeM is the generalised mean (p = 3) of the same feature map; `_384` outputs are
+/// the pooled feature times the fixed projection shipped in the file (scripts/models/projection.py), so that the
+/// features on the wire have the paper's 384 floats.
+pub const CNN_FEATURES: [(&str, &str, usize); 3] = [
+    ("gem", "features_gem", 1280),
+    ("384", "features_384", 384),
+    ("gem-384", "features_gem_384", 384),
+];
+
+/// The DINOv2 file's feature choices besides its final CLS `cls`: (name suffix, output, dim). `lN` is the CLS
+/// token after block N (0-based, of 0..11) through the final LayerNorm; `l8-11` the mean of blocks 8..11's,
+/// `cat8-11` their concatenation, and `cat8-11-384` that times the fixed projection shipped in the file.
+pub const DINOV2_FEATURES: [(&str, &str, usize); 6] = [
+    ("l8", "cls_l8", 384),
+    ("l9", "cls_l9", 384),
+    ("l10", "cls_l10", 384),
+    ("l8-11", "cls_l8_11", 384),
+    ("cat8-11", "cls_cat8_11", 1536),
+    ("cat8-11-384", "cls_cat8_11_384", 384),
+];
+
 /// How a frame of any size becomes the model's square input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -292,6 +314,63 @@ impl ModelSpec {
     /// The EfficientNet-Lite0 file of [`Self::efficientnet_lite0`] run by OpenVINO in bfloat16.
     pub fn efficientnet_lite0_bf16() -> Self {
         Self::efficientnet_lite0().run_by("bf16", Execution::OpenvinoBf16)
+    }
+
+    /// EfficientNet-Lite1 (240×240 input, 1280-d average pool), normalised like Lite0.
+    pub fn efficientnet_lite1() -> Self {
+        Self::cnn("efficientnet-lite1", 240, ([0.5; 3], [0.5; 3]))
+    }
+
+    /// EfficientNet-Lite2 (260×260 input, 1280-d average pool), normalised like Lite0.
+    pub fn efficientnet_lite2() -> Self {
+        Self::cnn("efficientnet-lite2", 260, ([0.5; 3], [0.5; 3]))
+    }
+
+    /// MobileNetV2 1.0 (224×224 input, 1280-d average pool after the head), ImageNet mean and std.
+    pub fn mobilenetv2() -> Self {
+        Self::cnn("mobilenetv2", 224, (IMAGENET_MEAN, IMAGENET_STD))
+    }
+
+    /// A CNN file of `scripts/fetch-models` and the feature choices it ships (see [`CNN_FEATURES`]): the
+    /// average pool as `NAME`, then `NAME-gem`, `NAME-384` and `NAME-gem-384`, all run by `auto`.
+    pub fn cnn_features(base: ModelSpec) -> Vec<ModelSpec> {
+        let mut out = vec![base.clone()];
+        out.extend(
+            CNN_FEATURES
+                .iter()
+                .map(|&(suffix, output, dim)| base.clone().reading(suffix, output, dim)),
+        );
+        out
+    }
+
+    /// The DINOv2 file's other feature choices (see [`DINOV2_FEATURES`]): CLS tokens of intermediate blocks.
+    pub fn dinov2_s14_layers() -> Vec<ModelSpec> {
+        DINOV2_FEATURES
+            .iter()
+            .map(|&(suffix, output, dim)| Self::dinov2_s14().reading(suffix, output, dim))
+            .collect()
+    }
+
+    /// A shipped CNN at its own input size, with the average-pooled `features` [B,1280] and no int8 file (its
+    /// int8 accuracy was never checked).
+    fn cnn(name: &str, input_size: u32, norm: ([f32; 3], [f32; 3])) -> Self {
+        ModelSpec {
+            input_size,
+            int8_path: None,
+            ..Self::at_224(name, norm, "features", 1280)
+        }
+    }
+
+    /// Another output of the same file as the feature: named `NAME-suffix`, `dim` floats of `output`. No int8
+    /// file: the int8 variants' accuracy checks cover the base output only.
+    fn reading(self, suffix: &str, output: &str, dim: usize) -> Self {
+        ModelSpec {
+            name: format!("{}-{suffix}", self.name),
+            output: output.to_owned(),
+            dim,
+            int8_path: None,
+            ..self
+        }
     }
 
     /// What the shipped backbones share: files `NAME.onnx` and `NAME-int8.onnx` in the models folder, 224×224

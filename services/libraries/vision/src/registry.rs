@@ -28,18 +28,26 @@ impl Default for ModelRegistry {
 }
 
 impl ModelRegistry {
-    /// The models `scripts/fetch-models` provides.
+    /// The models `scripts/fetch-models` provides: each file with every feature choice it ships, and the int8
+    /// and bf16 variants of the two first backbones.
     pub fn builtin() -> Self {
-        ModelRegistry {
-            specs: vec![
-                ModelSpec::dinov2_s14(),
-                ModelSpec::dinov2_s14_int8(),
-                ModelSpec::dinov2_s14_bf16(),
-                ModelSpec::efficientnet_lite0(),
-                ModelSpec::efficientnet_lite0_int8(),
-                ModelSpec::efficientnet_lite0_bf16(),
-            ],
+        let mut specs = vec![
+            ModelSpec::dinov2_s14(),
+            ModelSpec::dinov2_s14_int8(),
+            ModelSpec::dinov2_s14_bf16(),
+        ];
+        specs.extend(ModelSpec::dinov2_s14_layers());
+        specs.push(ModelSpec::efficientnet_lite0_int8());
+        specs.push(ModelSpec::efficientnet_lite0_bf16());
+        for cnn in [
+            ModelSpec::efficientnet_lite0(),
+            ModelSpec::efficientnet_lite1(),
+            ModelSpec::efficientnet_lite2(),
+            ModelSpec::mobilenetv2(),
+        ] {
+            specs.extend(ModelSpec::cnn_features(cnn));
         }
+        ModelRegistry { specs }
     }
 
     /// The built-ins, with the `[[model]]` tables of a TOML file added or replacing those of the same name.
@@ -150,6 +158,36 @@ mod tests {
     }
 
     #[test]
+    fn every_builtin_file_offers_its_feature_choices_by_name() {
+        let registry = ModelRegistry::builtin();
+        for name in [
+            "efficientnet-lite0",
+            "efficientnet-lite1",
+            "efficientnet-lite2",
+            "mobilenetv2",
+        ] {
+            let base = registry.get(name).unwrap();
+            for (suffix, dim) in [("gem", 1280), ("384", 384), ("gem-384", 384)] {
+                let variant = registry.get(&format!("{name}-{suffix}")).unwrap();
+                assert_eq!(variant.dim, dim, "{name}-{suffix}");
+                assert_eq!(
+                    (&variant.path, variant.input_size),
+                    (&base.path, base.input_size)
+                );
+                assert_eq!(variant.int8_path, None, "{name}-{suffix}");
+            }
+        }
+        assert_eq!(registry.get("efficientnet-lite2").unwrap().input_size, 260);
+        let cat = registry.get("dinov2-s14-cat8-11").unwrap();
+        assert_eq!((cat.output.as_str(), cat.dim), ("cls_cat8_11", 1536));
+        assert_eq!(registry.get("dinov2-s14-cat8-11-384").unwrap().dim, 384);
+        let mut names = registry.names();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), registry.names().len(), "a built-in name twice");
+    }
+
+    #[test]
     fn toml_adds_and_replaces_models() {
         let mut registry = ModelRegistry::builtin();
         let names = registry
@@ -193,7 +231,10 @@ mod tests {
         );
         assert_eq!(dino.execution, Execution::Auto);
         assert_eq!(lite.execution, Execution::OpenvinoBf16);
-        assert_eq!(registry.names().len(), 7);
+        assert_eq!(
+            registry.names().len(),
+            ModelRegistry::builtin().names().len() + 1
+        );
     }
 
     #[test]

@@ -301,6 +301,96 @@ fn efficientnet_lite0_matches_python_onnxruntime() {
     matches_python("efficientnet-lite0@cpu", FeatureSelect::Cls, "disable");
 }
 
+/// Every feature choice a built-in file ships besides the ones above — GeM, the `-384` projections, DINOv2's
+/// intermediate blocks, and the whole of Lite1, Lite2 and MobileNetV2 — loads (its declared dim, finite values)
+/// and equals Python onnxruntime's on the same tensor.
+fn every_feature_choice_matches_python(base: &str) {
+    let registry = ModelRegistry::builtin();
+    let family: Vec<&ModelSpec> = registry
+        .specs()
+        .iter()
+        .filter(|s| s.path == spec(base).path && s.execution == Execution::Auto)
+        .filter(|s| !matches!(s.name.as_str(), "dinov2-s14" | "efficientnet-lite0"))
+        .collect();
+    assert!(!family.is_empty(), "{base}: no feature choices built in");
+    for s in family {
+        matches_python(&format!("{}@cpu", s.name), FeatureSelect::Cls, "disable");
+    }
+}
+
+#[test]
+fn dinov2_intermediate_blocks_match_python_onnxruntime() {
+    every_feature_choice_matches_python("dinov2-s14");
+}
+
+#[test]
+fn efficientnet_lite0_gem_and_384_match_python_onnxruntime() {
+    every_feature_choice_matches_python("efficientnet-lite0");
+}
+
+#[test]
+fn efficientnet_lite1_matches_python_onnxruntime() {
+    every_feature_choice_matches_python("efficientnet-lite1");
+}
+
+#[test]
+fn efficientnet_lite2_matches_python_onnxruntime() {
+    every_feature_choice_matches_python("efficientnet-lite2");
+}
+
+#[test]
+fn mobilenetv2_matches_python_onnxruntime() {
+    every_feature_choice_matches_python("mobilenetv2");
+}
+
+/// The fixed projection keeps what the full width says: on the two views of the motorcycle and on a different
+/// photo, each `-384` feature's cosines are within 0.05 of its full-width source's, and the views stay closer to
+/// each other than to the other photo. An intermediate block is another feature, not the final one again.
+#[test]
+fn projections_to_384_keep_the_full_widths_cosines() {
+    let photos = ["motorcycle_left.png", "motorcycle_right.png", "chelsea.png"].map(photo);
+    let cosines = |model: &str| {
+        let mut embedder = load(spec(model));
+        let f: Vec<Vec<f32>> = photos
+            .iter()
+            .map(|p| {
+                embedder
+                    .embed_rgb(&p.data, p.width, p.height)
+                    .unwrap_or_else(|e| panic!("{e}"))
+            })
+            .collect();
+        [cosine(&f[0], &f[1]), cosine(&f[0], &f[2])]
+    };
+    for (full, projected) in [
+        ("efficientnet-lite1", "efficientnet-lite1-384"),
+        ("efficientnet-lite2-gem", "efficientnet-lite2-gem-384"),
+        ("mobilenetv2", "mobilenetv2-384"),
+        ("dinov2-s14-cat8-11", "dinov2-s14-cat8-11-384"),
+    ] {
+        let (a, b) = (cosines(full), cosines(projected));
+        eprintln!("{full} {a:?} -> {projected} {b:?}");
+        assert!(
+            (a[0] - b[0]).abs() < 0.05 && (a[1] - b[1]).abs() < 0.05,
+            "{projected}: cosines {b:?}, full width {a:?}"
+        );
+        assert!(
+            b[0] > b[1],
+            "{projected}: the two views are not the closest"
+        );
+    }
+    let chelsea = &photos[2];
+    let [last, block8] = ["dinov2-s14", "dinov2-s14-l8"].map(|m| {
+        load(spec(m))
+            .embed_rgb(&chelsea.data, chelsea.width, chelsea.height)
+            .unwrap_or_else(|e| panic!("{e}"))
+    });
+    let same = cosine(&last, &block8);
+    assert!(
+        same < 0.99,
+        "block 8's CLS is the final CLS again (cosine {same})"
+    );
+}
+
 #[test]
 fn dinov2_int8_matches_python_onnxruntime() {
     if !runs_here("dinov2-s14-int8") {
