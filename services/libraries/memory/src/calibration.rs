@@ -7,18 +7,19 @@
 //!   new view of a taught object. Below that the answer is no idea. So the threshold follows the backbone,
 //!   the feature normalisation and the number of names, with one setting α (the accepted rate of unknown
 //!   objects named wrongly), instead of a constant tuned for one model.
-//! - With whitening the threshold is calibrated out of sample, leaving one name out at a time (the whitening
-//!   fitted without it, its keys asked against the others'), since keys compared in a transform fitted on
-//!   themselves look more different from each other than a new object looks from them. That threshold is
-//!   then lowered so that at most a share β (`false_reject`) of new views of taught objects is expected to be
-//!   refused: estimated from the left-out names' own keys where names have several, and otherwise, in the
-//!   worst case of features that tell nothing apart, from the left-out names' best similarities (see
-//!   [`known_refusal_bound`]).
+//! - With `whiten` set the threshold is calibrated out of sample, leaving one name out at a time (the
+//!   whitening, where the memory whitens, fitted without it; its keys asked against the others'), since keys
+//!   compared in a transform fitted on themselves look more different from each other than a new object looks
+//!   from them. That threshold is then lowered so that at most a share β (`false_reject`) of new views of
+//!   taught objects is expected to be refused: estimated from the left-out names' own keys where names have
+//!   several, and otherwise, in the worst case of features that tell nothing apart, from the left-out names'
+//!   best similarities; with fewer than 1/β names, from the lowest of them where the keys of different names
+//!   point the same way, and not at all where they are far apart (see [`known_refusal_bound`]).
 //!
 //! It only reads the stored keys and what the memory derived from them; it never changes the memory.
 
 use crate::cosine::{CosineConfig, Derived, NoIdeaRule};
-use crate::whiten::{spread, Whitening, FIT_SAMPLE};
+use crate::whiten::{self, spread, Whitening, FIT_SAMPLE};
 use crate::{kernel, Associations};
 
 /// Keys of different names sampled for the adaptive threshold: enough pairs (≈ 32,000) for a stable mean
@@ -39,14 +40,14 @@ pub(crate) fn threshold(config: &CosineConfig, derived: &Derived, set: &Associat
             floor,
             false_reject,
         } => {
-            let t = match (&derived.whitening, config.whiten) {
-                (Some(_), Some(shrinkage)) => leave_one_out_threshold(
+            let t = match config.whiten {
+                Some(shrinkage) => leave_one_out_threshold(
                     set,
-                    shrinkage,
+                    derived.whitening.is_some().then_some(shrinkage),
                     false_accept as f64,
                     false_reject as f64,
                 ),
-                _ => adaptive_threshold(derived, set, false_accept as f64),
+                None => adaptive_threshold(derived, set, false_accept as f64),
             };
             t.map_or(floor, |t| t.max(floor))
         }
@@ -140,7 +141,7 @@ fn centred_sims(c: &[f32], set: &Associations, sample: &[usize]) -> Vec<f64> {
 /// that at most a share β of new views of *taught* objects is refused ([`known_refusal_bound`]).
 fn leave_one_out_threshold(
     set: &Associations,
-    shrinkage: f32,
+    shrinkage: Option<f32>,
     false_accept: f64,
     false_reject: f64,
 ) -> Option<f32> {
@@ -156,17 +157,17 @@ fn leave_one_out_threshold(
     for left_out in spread(&all_names, CALIBRATION_NAMES) {
         let (asked, stored): (Vec<usize>, Vec<usize>) =
             (0..set.len()).partition(|&j| labels[j] as usize == left_out);
-        let Some(whitening) = Whitening::fit_sampled(set, &stored, shrinkage) else {
-            continue;
+        // The memory's own choice for the other names' keys; without whitening they are compared as they are.
+        let whitening = shrinkage.and_then(|l| Whitening::choose(set, &stored, l));
+        let project = |j: usize| match &whitening {
+            Some(w) => kernel::unit(w.apply(set.key(j))),
+            None => kernel::unit(set.key(j).to_vec()),
         };
         let rows: Vec<Vec<f32>> = spread(&stored, FIT_SAMPLE)
             .iter()
-            .map(|&j| kernel::unit(whitening.apply(set.key(j))))
+            .map(|&j| project(j))
             .collect();
-        let own: Vec<Vec<f32>> = spread(&asked, 8)
-            .iter()
-            .map(|&j| kernel::unit(whitening.apply(set.key(j))))
-            .collect();
+        let own: Vec<Vec<f32>> = spread(&asked, 8).iter().map(|&j| project(j)).collect();
         for (i, q) in own.iter().enumerate() {
             let best_own = own
                 .iter()
@@ -195,7 +196,9 @@ fn leave_one_out_threshold(
     // After whitening, what keys of one name share is damped and what is left of each is mostly its own: an
     // unknown object's best similarity is the best of about as many draws as there are keys.
     let unknown_rule = tail_threshold(&sims, set.len().max(names), false_accept)?;
-    let bound = known_refusal_bound(&known_best, &unknown_best, false_reject);
+    let all: Vec<usize> = (0..set.len()).collect();
+    let alike = whiten::median_cross_cosine(set, &all).is_some_and(|c| c >= whiten::SHARED_COSINE);
+    let bound = known_refusal_bound(&known_best, &unknown_best, false_reject, alike);
     Some(bound.map_or(unknown_rule, |b| unknown_rule.min(b)))
 }
 
@@ -211,18 +214,37 @@ fn leave_one_out_threshold(
 ///   most the β-quantile of the never-taught objects' best similarities (`unknown_best`). So refusals of taught
 ///   objects stay below β even where the features separate nothing, and "no idea" is kept for what is less
 ///   like this memory than nearly every other object — a photo unlike anything taught.
-/// - With fewer than 1/β samples of either kind (fewer than ten names at β = 0.1) there is no bound.
+/// - With fewer than 1/β samples of either kind (fewer than ten names at β = 0.1), the bound is the lowest
+///   left-out name's best similarity where the keys of different names point the same way (`alike`: median
+///   cosine ≥ [`whiten::SHARED_COSINE`]), and there is none where they are far apart.
 ///
 /// The β-quantile is by nearest rank ([`stats::quantile`]).
-fn known_refusal_bound(known_best: &[f64], unknown_best: &[f64], false_reject: f64) -> Option<f32> {
+fn known_refusal_bound(
+    known_best: &[f64],
+    unknown_best: &[f64],
+    false_reject: f64,
+    alike: bool,
+) -> Option<f32> {
     // A β-quantile cannot be told from fewer than 1/β samples (with 5 names, the lowest of 5 is the
-    // 20 % point at best): until then the α rule alone decides.
+    // 20 % point at best).
     let needed = (1.0 / false_reject).ceil() as usize;
     let sample = if known_best.len() >= needed.max(KNOWN_SAMPLES) {
         known_best
     } else if unknown_best.len() >= needed {
         unknown_best
+    } else if alike && unknown_best.len() >= 2 {
+        // Keys of different names that point the same way (shop shelves, one turntable) say that these
+        // features tell objects apart by small margins, so a new view of a taught object is no more like its
+        // key than other objects are like each other: the α rule alone would refuse most of them. The lowest
+        // left-out name's best similarity is the most the few samples can say.
+        return unknown_best
+            .iter()
+            .copied()
+            .reduce(f64::min)
+            .map(|m| m as f32);
     } else {
+        // Keys far apart (different photos): the α rule alone decides, and a photo unlike anything taught
+        // (the Hubble deep field among a cat, a cup and a motorcycle) is refused.
         return None;
     };
     stats::quantile(sample, false_reject).map(|q| q as f32)

@@ -9,9 +9,10 @@
 //!   an object never taught is named with probability about α (`false_accept`) and a new view of a taught
 //!   object is refused with probability at most about β (`false_reject`); see [`crate::calibration`].
 //! - Whitening (`whiten = λ`, on by default): once four names are known, features are compared after a
-//!   shrinkage whitening estimated from the stored keys (see [`crate::whiten`]), which damps the few directions
-//!   that dominate every feature of a backbone; it subsumes centring, and the threshold is then calibrated out
-//!   of sample.
+//!   shrinkage whitening estimated from the stored keys where the keys say it helps (see [`crate::whiten`]):
+//!   it damps how views of one name vary where names have several keys, and otherwise the few directions
+//!   that dominate every feature of a backbone, if its keys of different names point mostly the same way; it
+//!   subsumes centring. With `whiten` set the threshold is calibrated out of sample, whitened or not.
 //! - Corrections add the new key like a teaching, and remove keys of other names that are near duplicates of
 //!   it (similarity ≥ `duplicate_similarity`): the same view cannot be two things, and the user's latest word
 //!   wins. Keys of other names further away stay; the new key is nearer to the corrected view than any of
@@ -233,7 +234,7 @@ fn derive(config: &CosineConfig, set: &Associations) -> Derived {
         .filter(|_| set.vocabulary().len() >= WHITEN_NAMES)
     {
         let all: Vec<usize> = (0..set.len()).collect();
-        if let Some(whitening) = Whitening::fit_sampled(set, &all, shrinkage) {
+        if let Some(whitening) = Whitening::choose(set, &all, shrinkage) {
             let mut rows = Vec::with_capacity(set.len() * dim);
             for j in 0..set.len() {
                 rows.extend(kernel::unit(whitening.apply(set.key(j))));

@@ -566,3 +566,59 @@ fn a_correction_of_a_jittered_view_replaces_the_wrong_name_with_whitening() {
         assert_eq!(memory.ask(&jittered(&mut rng)).unwrap().name(), Some("cat"));
     }
 }
+
+/// The lowest similarity of any stored key to its nearest key of another name: with one key per name, what
+/// the lowest left-out name's best similarity is before whitening.
+fn lowest_best_other(keys: &[Vec<f32>]) -> f32 {
+    let unit = |v: &[f32]| {
+        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.iter().map(|x| x / n).collect::<Vec<f32>>()
+    };
+    let units: Vec<Vec<f32>> = keys.iter().map(|k| unit(k)).collect();
+    (0..units.len())
+        .map(|a| {
+            (0..units.len())
+                .filter(|&b| b != a)
+                .map(|b| {
+                    units[a]
+                        .iter()
+                        .zip(&units[b])
+                        .map(|(x, y)| x * y)
+                        .sum::<f32>()
+                })
+                .fold(f32::NEG_INFINITY, f32::max)
+        })
+        .fold(f32::INFINITY, f32::min)
+}
+
+#[test]
+fn few_names_refuse_by_the_alpha_rule_only_where_their_keys_are_far_apart() {
+    let mut rng = StdRng::seed_from_u64(21);
+    let common = gaussian(&mut rng, DIM, 1.0);
+    for (shared, alike) in [(3.0f32, true), (0.0, false)] {
+        // Three names; with a common direction three times their own, their keys point the same way.
+        let keys: Vec<Vec<f32>> = (0..3)
+            .map(|_| {
+                let own = gaussian(&mut rng, DIM, 1.0);
+                own.iter()
+                    .zip(&common)
+                    .map(|(a, c)| a + shared * c)
+                    .collect()
+            })
+            .collect();
+        let mut memory =
+            CosineMemory::new(CosineConfig::default(), Associations::new(DIM).unwrap()).unwrap();
+        for (i, key) in keys.iter().enumerate() {
+            memory.teach(&format!("n{i}"), key).unwrap();
+        }
+        let lowest = lowest_best_other(&keys);
+        let threshold = memory.threshold();
+        if alike {
+            // A new view no more like its key than other objects are like each other is still named.
+            assert!(threshold <= lowest + 1e-6, "alike: {threshold} > {lowest}");
+        } else {
+            // Far apart: the α rule alone, above what any other object reaches.
+            assert!(threshold > lowest, "apart: {threshold} <= {lowest}");
+        }
+    }
+}

@@ -6,6 +6,15 @@
 //! λ the shrinkage), and a feature is compared as Σ^(−1/2)(x − μ). With few keys S is a poor estimate and
 //! λ keeps Σ near a multiple of the identity (plain centred cosine at λ = 1). Only the largest principal
 //! directions are kept (at most [`MAX_COMPONENTS`]): along the others the gain is close to 1 anyway.
+//!
+//! Which scatter S is, is decided from the keys alone ([`Whitening::choose`]):
+//! - where names have several keys (corrections, repeated teaching: at least [`WITHIN_KEYS`] keys of names
+//!   with two or more), S is the scatter of each name's keys around their own name's mean: the memory has
+//!   seen how views of one object vary, and damps exactly that (as linear discriminant analysis does);
+//! - with one key per name it can only damp what the keys share, which helps only where different names' keys
+//!   point mostly the same way (median cosine ≥ [`SHARED_COSINE`]: DINOv2's CLS tokens, 0.79 on COIL's
+//!   turntable, 0.90 in shops); where they are already far apart (EfficientNet-Lite0 on COIL: 0.27) whitening
+//!   on a few keys damps the very directions that tell them apart, and the keys are compared as they are.
 
 use crate::{kernel, Associations};
 
@@ -13,6 +22,10 @@ use crate::{kernel, Associations};
 pub const FIT_SAMPLE: usize = 64;
 /// At most this many principal directions are reweighted.
 pub const MAX_COMPONENTS: usize = 32;
+/// Keys of names with two or more keys needed before their own spread is what is damped.
+pub const WITHIN_KEYS: usize = 8;
+/// With one key per name, whitening only where different names' keys have at least this median cosine (60°).
+pub const SHARED_COSINE: f64 = 0.5;
 
 /// The transform x ↦ (x − μ) + Σᵢ gᵢ·((x − μ)·vᵢ)·vᵢ, proportional to Σ^(−1/2)(x − μ).
 #[derive(Debug, Clone)]
@@ -33,6 +46,67 @@ pub fn spread(of: &[usize], max: usize) -> Vec<usize> {
 }
 
 impl Whitening {
+    /// The whitening for the keys of `set` numbered in `keys` (see the module documentation), `None` where the
+    /// keys are better compared as they are.
+    pub fn choose(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Self> {
+        if let Some(within) = Self::fit_within(set, keys, shrinkage) {
+            return Some(within);
+        }
+        if median_cross_cosine(set, keys)? < SHARED_COSINE {
+            return None;
+        }
+        Self::fit_sampled(set, keys, shrinkage)
+    }
+
+    /// Fits the transform on the spread of each name's keys around their name's mean, with the mean of all
+    /// `keys` as the centre; `None` with fewer than [`WITHIN_KEYS`] keys of names that have two or more.
+    fn fit_within(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Self> {
+        let dim = set.dim();
+        let labels = set.labels();
+        let names = set.vocabulary().len();
+        let mut counts = vec![0usize; names];
+        let mut sums = vec![0f64; names * dim];
+        let mut total = vec![0f64; dim];
+        for &j in keys {
+            let unit = kernel::unit(set.key(j).to_vec());
+            let l = labels[j] as usize;
+            counts[l] += 1;
+            for ((s, t), x) in sums[l * dim..(l + 1) * dim]
+                .iter_mut()
+                .zip(total.iter_mut())
+                .zip(&unit)
+            {
+                *s += *x as f64;
+                *t += *x as f64;
+            }
+        }
+        let multi: Vec<usize> = keys
+            .iter()
+            .copied()
+            .filter(|&j| counts[labels[j] as usize] >= 2)
+            .collect();
+        if multi.len() < WITHIN_KEYS {
+            return None;
+        }
+        let mean: Vec<f32> = total
+            .iter()
+            .map(|t| (t / keys.len() as f64) as f32)
+            .collect();
+        let sample = spread(&multi, FIT_SAMPLE);
+        let mut x = Vec::with_capacity(sample.len() * dim);
+        for &j in &sample {
+            let l = labels[j] as usize;
+            let unit = kernel::unit(set.key(j).to_vec());
+            let n = counts[l] as f64;
+            x.extend(
+                unit.iter()
+                    .zip(&sums[l * dim..(l + 1) * dim])
+                    .map(|(v, s)| v - (s / n) as f32),
+            );
+        }
+        Self::from_rows(x, sample.len(), mean, dim, shrinkage)
+    }
+
     /// Fits the transform on at most [`FIT_SAMPLE`] of the keys of `set` numbered in `keys`, spread evenly.
     pub fn fit_sampled(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Self> {
         let sample = spread(keys, FIT_SAMPLE);
@@ -68,6 +142,21 @@ impl Whitening {
             for (v, m) in row.iter_mut().zip(&mean) {
                 *v -= m;
             }
+        }
+        Self::from_rows(x, n, mean, dim, shrinkage)
+    }
+
+    /// The transform from `n` centred rows `x` (row-major, `dim` wide) whose scatter is to be damped, and the
+    /// centre `mean` subtracted from every feature.
+    fn from_rows(
+        x: Vec<f32>,
+        n: usize,
+        mean: Vec<f32>,
+        dim: usize,
+        shrinkage: f32,
+    ) -> Option<Self> {
+        if n < 2 {
+            return None;
         }
         // The covariance's eigenvectors from the n × n Gram matrix (n ≤ FIT_SAMPLE ≪ dim).
         let mut gram = vec![0f64; n * n];
@@ -129,6 +218,26 @@ impl Whitening {
         }
         out
     }
+}
+
+/// The median cosine between (at most [`FIT_SAMPLE`], spread evenly) keys of different names among `keys`;
+/// `None` without such a pair.
+pub(crate) fn median_cross_cosine(set: &Associations, keys: &[usize]) -> Option<f64> {
+    let sample = spread(keys, FIT_SAMPLE);
+    let labels = set.labels();
+    let units: Vec<Vec<f32>> = sample
+        .iter()
+        .map(|&j| kernel::unit(set.key(j).to_vec()))
+        .collect();
+    let mut sims = Vec::new();
+    for (a, &ja) in sample.iter().enumerate() {
+        for (b, &jb) in sample.iter().enumerate().skip(a + 1) {
+            if labels[ja] != labels[jb] {
+                sims.push(kernel::dot(&units[a], &units[b]) as f64);
+            }
+        }
+    }
+    stats::median(&sims)
 }
 
 /// Eigenvalues and eigenvectors (columns of the returned row-major n × n matrix) of the symmetric matrix `a`,
@@ -212,5 +321,64 @@ mod tests {
         let w = Whitening::fit(keys.iter().map(Vec::as_slice), 4, 0.5).unwrap();
         assert!(w.gains.iter().all(|g| *g <= 0.0 && *g > -1.0));
         assert!(Whitening::fit(keys[..1].iter().map(Vec::as_slice), 4, 0.5).is_none());
+    }
+
+    fn set_of(keys: &[(&str, Vec<f32>)]) -> Associations {
+        let mut set = Associations::new(keys[0].1.len()).unwrap();
+        for (name, key) in keys {
+            set.push(name, key).unwrap();
+        }
+        set
+    }
+
+    /// One key per name along its own axis, plus `shared` times a direction common to all.
+    fn one_key_per_name(shared: f32) -> Associations {
+        let keys: Vec<(String, Vec<f32>)> = (0..6)
+            .map(|i| {
+                let mut key = vec![shared; 8];
+                key[i] += 1.0;
+                (format!("n{i}"), key)
+            })
+            .collect();
+        let refs: Vec<(&str, Vec<f32>)> =
+            keys.iter().map(|(n, k)| (n.as_str(), k.clone())).collect();
+        set_of(&refs)
+    }
+
+    #[test]
+    fn keys_far_apart_are_compared_as_they_are_and_alike_ones_whitened() {
+        let all: Vec<usize> = (0..6).collect();
+        // Orthogonal keys (cosine 0): nothing shared to damp.
+        let apart = one_key_per_name(0.0);
+        assert!(median_cross_cosine(&apart, &all).unwrap() < SHARED_COSINE);
+        assert!(Whitening::choose(&apart, &all, 0.5).is_none());
+        // A common direction three times as long as each key's own (cosine ≈ 0.95).
+        let alike = one_key_per_name(1.0);
+        assert!(median_cross_cosine(&alike, &all).unwrap() > SHARED_COSINE);
+        assert!(Whitening::choose(&alike, &all, 0.5).is_some());
+    }
+
+    #[test]
+    fn several_keys_per_name_damp_the_spread_of_their_views() {
+        // Two names on axes 0 and 1, their views spread along axis 2 — which tells nothing apart.
+        let mut keys = Vec::new();
+        for i in 0..6 {
+            let jitter = i as f32 - 2.5;
+            keys.push(("a", vec![1.0, 0.0, jitter, 0.0]));
+            keys.push(("b", vec![0.0, 1.0, jitter, 0.0]));
+        }
+        let set = set_of(&keys);
+        let all: Vec<usize> = (0..set.len()).collect();
+        let w = Whitening::choose(&set, &all, 0.5).expect("whitened by the views' spread");
+        let along = |v: &[f32]| {
+            let out = kernel::unit(w.apply(v));
+            out[2].abs()
+        };
+        // After whitening, a view's offset along axis 2 weighs less than before.
+        let view = [1.0, 0.0, 2.0, 0.0];
+        assert!(along(&view) < kernel::unit(view.to_vec())[2].abs());
+        // Too few views of one name: not within-name whitening (and orthogonal keys: none at all).
+        let few = set_of(&keys[..4]);
+        assert!(Whitening::fit_within(&few, &[0, 1, 2, 3], 0.5).is_none());
     }
 }
