@@ -120,13 +120,15 @@ impl SpaceBuilder {
         let cfg = services::config(&domain)?;
         // Before any iceoryx2 call: a file another user planted under our names is refused here, never opened.
         crate::files::prepare_client(&domain)?;
+        // Made before the node so that it is dropped after it on every way out: a client that gives up waiting
+        // for the daemon is the domain's last process too, and its node left files that only the last one removes.
+        let leftovers = services::DomainLeftovers::new(&domain);
         let node = services::node(&cfg, &sanitize(&self.name), "client")?;
         // A client may be the domain's first process: what its node made, some of it writable by every user,
         // becomes owner-only now.
         if let Err(e) = crate::files::restrict_shm(&domain) {
             tracing::warn!("{e}");
         }
-        let domain_copy = domain.clone();
         let table = wait_for_table(&node, &domain, self.wait_for_daemon)?;
         let (reader, handles) = services::slot_handles(&table, "create the table reader", "open")?;
         let exchange = services::Exchange::open(&node)?;
@@ -155,7 +157,7 @@ impl SpaceBuilder {
             replies,
             _ports: (reader, table, exchange),
             node,
-            _leftovers: services::DomainLeftovers::new(&domain_copy),
+            _leftovers: leftovers,
         })
     }
 }

@@ -191,5 +191,5 @@ def test_no_daemon_within_the_timeout(domain):
     with pytest.raises(whatisthis.DaemonUnavailable, match="not running"):
         domain.space("alone", wait=0.3)
     assert time.monotonic() - start < 3
-    # Failing to connect leaves the node's file behind (as a Rust client's does): not this package's to keep.
-    domain.wipe()
+    # The domain fixture then finds nothing of the domain left in /dev/shm: a client that never connected
+    # removes what its node made.
