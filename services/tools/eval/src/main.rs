@@ -39,6 +39,9 @@ pub enum Protocol {
     ViewGap,
     /// Hold classes out as never named: AUROC and the accuracy / "no idea" trade-off.
     Unknown,
+    /// Teach each class from its first k views (1 to 7), as the controller teaches from the frames of a
+    /// sentence; accuracy against k.
+    MultiView,
     /// All of the above.
     All,
 }
@@ -65,6 +68,13 @@ pub struct Args {
     /// With split folders: the split whose images are asked.
     #[arg(long, default_value = "test")]
     pub ask: String,
+    /// Multi-view: views at least this similar (cosine) to a view already kept add nothing (the controller's
+    /// `ViewSelection::duplicate_similarity`; above 1 keeps every view).
+    #[arg(long, default_value_t = memory::ViewSelection::default().duplicate_similarity)]
+    pub view_duplicate: f32,
+    /// Multi-view: views less similar than this to the named one are left out (`same_object_similarity`).
+    #[arg(long, default_value_t = memory::ViewSelection::default().same_object_similarity)]
+    pub view_same_object: f32,
     /// Memories to compare (repeat): default, paper, 1nn; variants default-plain, default-centre, default-always,
     /// paper-phi0.1; prototypes default-sqrt, default-flip, default-sqrt-flip, default-fisher, default-nearest-other.
     #[arg(long = "memory", default_values = ["default", "paper", "1nn"])]

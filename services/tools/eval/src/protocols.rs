@@ -14,6 +14,12 @@
 //!   is held out as never named, the rest are named, and every asked image is asked. A memory's confidence
 //!   should be higher for images of named classes: AUROC (mean over folds). At the memory's own threshold:
 //!   known images named correctly, unknown images answered "no idea", and their mean (balanced accuracy).
+//! - **multi-view** (teaching from several frames, as the controller does when told "This is a cup."): each
+//!   class is named from its named image and the k − 1 images after it in name order (COIL's next angles, a
+//!   video's next frames, the enrolment split's next photos), through the controller's own choice of views
+//!   (`memory::select_views`: near copies and views unlike the named one left out); for k = 1 to
+//!   [`MAX_VIEWS`], every asked image that is none of the first [`MAX_VIEWS`] views of its class is asked, so
+//!   every k is judged on the same images.
 
 use std::collections::BTreeMap;
 
@@ -26,6 +32,9 @@ use crate::metrics::{self, auroc, OpenSet, Outcome, Tally, TradeOff};
 
 /// Width of a view-gap bin in degrees.
 pub const GAP_BIN: f32 = 10.0;
+
+/// The most views the multi-view protocol teaches a class from.
+pub const MAX_VIEWS: usize = 7;
 
 /// An image with its feature.
 #[derive(Debug, Clone)]
@@ -262,6 +271,123 @@ pub fn unknown(data: &Prepared, choice: MemoryChoice, folds: usize) -> Result<Un
         at_threshold,
         trade_off: metrics::trade_off(&pooled, 200),
     })
+}
+
+/// One k of the multi-view protocol.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ViewsRow {
+    /// Views offered per class (fewer for a class that has fewer).
+    pub offered: usize,
+    /// Keys stored per class, on average, after the choice of views.
+    pub keys_per_class: f64,
+    /// Accuracy per memory.
+    pub accuracy: BTreeMap<String, f64>,
+}
+
+/// The multi-view protocol's results (see the module documentation).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MultiView {
+    /// Images asked (the same for every k).
+    pub asked: usize,
+    /// One row per k, from 1.
+    pub rows: Vec<ViewsRow>,
+    /// Cosine of each further view (2nd to last offered) to its class's named image: quantiles 0, 0.1, 0.5.
+    pub same_class_similarity: [f64; 3],
+    /// Cosine of each named image to the other classes' named images: quantiles 0.5, 0.9, 1.
+    pub other_class_similarity: [f64; 3],
+}
+
+/// Multi-view: `views[c]` are class c's views in name order, the named image first; `choices` the memories;
+/// `selection` the controller's choice of views (its `max_keys` is set to each k). `None` when no asked image
+/// is left once every class's first views are set aside.
+pub fn multi_view(
+    data: &Prepared,
+    views: &[Vec<Sample>],
+    choices: &[MemoryChoice],
+    selection: &memory::ViewSelection,
+) -> Result<Option<MultiView>> {
+    let taught: std::collections::HashSet<&std::path::Path> = views
+        .iter()
+        .flatten()
+        .map(|s| s.item.path.as_path())
+        .collect();
+    let asked: Vec<&Sample> = data
+        .asked
+        .iter()
+        .filter(|s| !taught.contains(s.item.path.as_path()))
+        .collect();
+    if asked.is_empty() || views.len() != data.classes.len() {
+        return Ok(None);
+    }
+    let mut rows = Vec::with_capacity(MAX_VIEWS);
+    for k in 1..=MAX_VIEWS {
+        // Oldest first, the named image last: the controller's anchor is the view in sight at the end.
+        let chosen: Vec<Vec<&[f32]>> = views
+            .iter()
+            .map(|class| {
+                let offered: Vec<&[f32]> = class
+                    .iter()
+                    .take(k)
+                    .rev()
+                    .map(|s| s.feature.as_slice())
+                    .collect();
+                let selection = memory::ViewSelection {
+                    max_keys: k,
+                    ..selection.clone()
+                };
+                memory::select_views(&[], &offered, &selection)
+                    .into_iter()
+                    .map(|i| offered[i])
+                    .collect()
+            })
+            .collect();
+        let mut accuracy = BTreeMap::new();
+        for &choice in choices {
+            let mut judge = choice.build(data.dim)?;
+            for (class, keys) in chosen.iter().enumerate() {
+                for key in keys {
+                    judge.teach(class, &data.classes[class], key)?;
+                }
+            }
+            let mut right = 0;
+            for s in &asked {
+                right += usize::from(judge.ask(&s.feature)?.answer == Some(s.item.class));
+            }
+            accuracy.insert(choice.name().to_owned(), metrics::ratio(right, asked.len()));
+        }
+        let keys: usize = chosen.iter().map(Vec::len).sum();
+        rows.push(ViewsRow {
+            offered: k,
+            keys_per_class: keys as f64 / chosen.len().max(1) as f64,
+            accuracy,
+        });
+    }
+    let cos = |a: &[f32], b: &[f32]| -> f64 {
+        let dot = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| (p * q) as f64).sum::<f64>();
+        dot(a, b) / (dot(a, a) * dot(b, b)).sqrt().max(f64::MIN_POSITIVE)
+    };
+    let same: Vec<f64> = views
+        .iter()
+        .flat_map(|class| {
+            class
+                .iter()
+                .skip(1)
+                .map(|s| cos(&s.feature, &class[0].feature))
+        })
+        .collect();
+    let mut other = Vec::new();
+    for (c, a) in views.iter().enumerate() {
+        for b in &views[c + 1..] {
+            other.push(cos(&a[0].feature, &b[0].feature));
+        }
+    }
+    let q = |v: &[f64], p: f64| stats::quantile(v, p).unwrap_or(f64::NAN);
+    Ok(Some(MultiView {
+        asked: asked.len(),
+        rows,
+        same_class_similarity: [q(&same, 0.0), q(&same, 0.1), q(&same, 0.5)],
+        other_class_similarity: [q(&other, 0.5), q(&other, 0.9), q(&other, 1.0)],
+    }))
 }
 
 /// Accuracy of one-shot outcomes.

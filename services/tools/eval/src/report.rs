@@ -19,6 +19,8 @@ pub struct RunPlots {
     pub view_gap: Option<String>,
     /// Unknown-object trade-off.
     pub unknown: Option<String>,
+    /// Accuracy against views taught per class.
+    pub multi_view: Option<String>,
 }
 
 fn pct(x: f64) -> String {
@@ -136,6 +138,30 @@ pub fn plots(
                     x: 0.0..1.0,
                     series,
                     marks,
+                },
+            )?);
+        }
+        if let Some(mv) = &run.multi_view {
+            let series = memories
+                .iter()
+                .map(|m| Series {
+                    label: m.name().to_owned(),
+                    points: mv
+                        .rows
+                        .iter()
+                        .filter_map(|r| r.accuracy.get(m.name()).map(|a| (r.offered as f64, *a)))
+                        .collect(),
+                })
+                .collect();
+            files.multi_view = Some(draw(
+                "multi-view",
+                Chart {
+                    title: title("teaching from k views"),
+                    x_label: "views offered per class (the named one and the next ones)",
+                    y_label: "accuracy",
+                    x: 0.5..mv.rows.len() as f64 + 0.5,
+                    series,
+                    marks: Vec::new(),
                 },
             )?);
         }
@@ -336,7 +362,45 @@ fn run_markdown(s: &mut String, run: &RunResult, memories: &[MemoryChoice], file
             let _ = writeln!(s, "\n![{f}]({f})");
         }
     }
+    if let Some(mv) = &run.multi_view {
+        multi_view_markdown(s, mv, memories, files.multi_view.as_deref());
+    }
     goal_check(s, run);
+}
+
+fn multi_view_markdown(
+    s: &mut String,
+    mv: &crate::protocols::MultiView,
+    memories: &[MemoryChoice],
+    plot: Option<&str>,
+) {
+    let _ = writeln!(
+        s,
+        "\n### Multi-view: accuracy % against views offered per class ({} images asked)\n",
+        mv.asked
+    );
+    header(s, &["views offered", "keys stored per class"], memories);
+    for r in &mv.rows {
+        let mut row = format!("| {} | {:.2} |", r.offered, r.keys_per_class);
+        for m in memories {
+            let _ = write!(
+                row,
+                " {} |",
+                r.accuracy.get(m.name()).map_or("–".to_owned(), |a| pct(*a))
+            );
+        }
+        let _ = writeln!(s, "{row}");
+    }
+    let [s0, s10, s50] = mv.same_class_similarity;
+    let [o50, o90, o100] = mv.other_class_similarity;
+    let _ = writeln!(
+        s,
+        "\nCosine of a further view to its class's named image: min {s0:.3}, 10 % {s10:.3}, median {s50:.3}; \
+         of a named image to another class's: median {o50:.3}, 90 % {o90:.3}, max {o100:.3}."
+    );
+    if let Some(f) = plot {
+        let _ = writeln!(s, "\n![{f}]({f})");
+    }
 }
 
 fn mean_gap_cells(bins: &[crate::protocols::GapBin], memories: &[MemoryChoice]) -> String {

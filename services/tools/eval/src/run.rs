@@ -11,7 +11,7 @@ use crate::dataset::{Dataset, Item, LeftOut};
 use crate::features::FeatureSource;
 use crate::judges::MemoryChoice;
 use crate::metrics::Tally;
-use crate::protocols::{self, Curve, GapBin, Prepared, Sample, Unknown};
+use crate::protocols::{self, Curve, GapBin, MultiView, Prepared, Sample, Unknown};
 use crate::{Args, Protocol};
 
 /// Everything measured, as written to JSON.
@@ -58,6 +58,8 @@ pub struct RunResult {
     pub view_gap: Option<Vec<GapBin>>,
     /// Unknown-object detection per memory (`None` when not run or with fewer than 3 classes).
     pub unknown: Option<BTreeMap<String, Unknown>>,
+    /// Accuracy against the number of views taught per class (`None` when not run or nothing is left to ask).
+    pub multi_view: Option<MultiView>,
 }
 
 /// How many images took part.
@@ -201,6 +203,17 @@ fn run_one(args: &Args, dataset: &Dataset, spec: ModelSpec, cache: &Path) -> Res
     } else {
         None
     };
+    let multi_view = if args.wants(Protocol::MultiView) {
+        let views = neighbour_views(dataset, &data, &mut source)?;
+        let selection = memory::ViewSelection {
+            duplicate_similarity: args.view_duplicate,
+            same_object_similarity: args.view_same_object,
+            ..memory::ViewSelection::default()
+        };
+        protocols::multi_view(&data, &views, memories, &selection)?
+    } else {
+        None
+    };
     Ok(RunResult {
         model: spec.name.clone(),
         feature: spec.feature.to_string(),
@@ -211,7 +224,54 @@ fn run_one(args: &Args, dataset: &Dataset, spec: ModelSpec, cache: &Path) -> Res
         incremental,
         view_gap,
         unknown,
+        multi_view,
     })
+}
+
+/// For every class taking part, its named image and the readable images after it in its enrolment list (name
+/// order), up to [`protocols::MAX_VIEWS`] in all.
+fn neighbour_views(
+    dataset: &Dataset,
+    data: &Prepared,
+    source: &mut FeatureSource,
+) -> Result<Vec<Vec<Sample>>> {
+    let mut lists = Vec::with_capacity(data.classes.len());
+    for named in &data.enrolled {
+        let class = dataset
+            .classes
+            .iter()
+            .find(|c| c.name == data.classes[named.item.class])
+            .context("a class taking part is not in the folder")?;
+        let start = class
+            .enrol
+            .iter()
+            .position(|p| *p == named.item.path)
+            .unwrap_or(0);
+        lists.push(&class.enrol[start..]);
+    }
+    let wanted: Vec<&Path> = lists
+        .iter()
+        .flat_map(|l| l.iter().take(protocols::MAX_VIEWS))
+        .map(|p| p.as_path())
+        .collect();
+    source.prepare(&wanted)?;
+    let mut views = Vec::with_capacity(lists.len());
+    for (class, list) in lists.iter().enumerate() {
+        let mut samples = Vec::new();
+        for path in list.iter() {
+            if samples.len() == protocols::MAX_VIEWS {
+                break;
+            }
+            if let Some(f) = source.get(path)? {
+                samples.push(Sample {
+                    item: Item::new(path, class),
+                    feature: f.to_vec(),
+                });
+            }
+        }
+        views.push(samples);
+    }
+    Ok(views)
 }
 
 /// Reads the features: the first readable naming candidate of each class, and every other asked image.
