@@ -18,6 +18,7 @@ mod plots;
 mod protocols;
 mod report;
 mod run;
+mod select;
 
 use std::path::PathBuf;
 
@@ -47,12 +48,20 @@ pub enum Protocol {
 }
 
 /// Offline evaluation of the association memories on a folder of photos.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, Parser)]
 #[command(version, about)]
 pub struct Args {
     /// Image folder: `DIR/<class>/<image>` or `DIR/<split>/<class>/<image>` (train/, test/, ...).
-    #[arg(long)]
-    pub data: PathBuf,
+    #[arg(long, required_unless_present = "select", conflicts_with = "select")]
+    pub data: Option<PathBuf>,
+    /// Rank every built-in model × feature × memory on these folders by one score (mean over the folders of
+    /// one-shot and incremental accuracy), models under `--min-fps` marked; writes `select.md` and
+    /// `select.json` (default `eval-out/select`).
+    #[arg(long, num_args = 1.., value_name = "DIR")]
+    pub select: Vec<PathBuf>,
+    /// With `--select`: the cost limit, frames per second with `auto` on this machine.
+    #[arg(long, default_value_t = 10.0)]
+    pub min_fps: f64,
     /// Vision model(s) to evaluate (repeat for several).
     #[arg(long = "model", default_value = vision::DEFAULT_MODEL)]
     pub models: Vec<String>,
@@ -110,7 +119,10 @@ fn main() -> Result<()> {
     dedup(&mut args.memories);
     dedup(&mut args.models);
     dedup(&mut args.features);
-    let evaluation = run::evaluate(&args)?;
+    let Some(data) = args.data.clone() else {
+        return run_selection(&args);
+    };
+    let evaluation = run::evaluate(&args, &data)?;
     let out = args
         .out
         .clone()
@@ -123,6 +135,26 @@ fn main() -> Result<()> {
     write(&out.join("results.json"), &json)?;
     if args.json {
         println!("{json}");
+    } else {
+        println!("{markdown}");
+        eprintln!("written: {}", out.display());
+    }
+    Ok(())
+}
+
+/// `--select`: the ranking, printed (markdown, or JSON with `--json`) and written to the output folder.
+fn run_selection(args: &Args) -> Result<()> {
+    let selection = select::select(args, &args.select)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("eval-out").join("select"));
+    let markdown = select::write(&selection, &out)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&selection).context("cannot write JSON")?
+        );
     } else {
         println!("{markdown}");
         eprintln!("written: {}", out.display());

@@ -92,9 +92,9 @@ pub struct Incremental {
     pub with_correction: BTreeMap<String, Curve>,
 }
 
-/// Runs everything `args` asks for.
-pub fn evaluate(args: &Args) -> Result<Evaluation> {
-    let dataset = Dataset::open(&args.data, args.enrol.as_deref(), &args.ask)?;
+/// Runs everything `args` asks for on the folder `data`.
+pub fn evaluate(args: &Args, data: &Path) -> Result<Evaluation> {
+    let dataset = Dataset::open(data, args.enrol.as_deref(), &args.ask)?;
     let registry = match &args.models_config {
         Some(path) => ModelRegistry::with_file(path)?,
         None => ModelRegistry::builtin(),
@@ -105,7 +105,7 @@ pub fn evaluate(args: &Args) -> Result<Evaluation> {
         .unwrap_or_else(|| shared::paths::cache_dir().join("features"));
     let mut evaluation = Evaluation {
         dataset: dataset.name(),
-        path: args.data.display().to_string(),
+        path: data.display().to_string(),
         layout: dataset.layout.describe(),
         classes: dataset.classes.len(),
         left_out: dataset.left_out.clone(),
