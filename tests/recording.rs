@@ -82,8 +82,9 @@ fn write_a_session(td: &TestDomain) {
     for i in 0..5u64 {
         let values: Vec<f32> = (0..384).map(|j| (i * 1000 + j) as f32 / 7.0).collect();
         let header = FeatureHeader::new(384, i + 1, shared::clock::now_ns(), "test-model");
+        // The last one has expired before any reader can wake: it was accepted all the same, so it is recorded.
         let options = WriteOptions {
-            validity: Some(0.5),
+            validity: Some(if i == 4 { 1e-6 } else { 0.5 }),
             priority: 1.0,
         };
         assert!(features
@@ -148,6 +149,7 @@ fn a_recording_played_into_a_fresh_domain_records_the_same_entries() {
     assert_eq!(info["keys"]["speaking"]["invalidations"], 1, "{info}");
     let table = td.bb(&["info", path(&first)]).ok();
     assert!(table.stdout.contains("features"), "{}", table.stdout);
+    check_as_foxglove_would(&first, summary["entries"].as_u64().expect("entries"));
 
     // Played every key into a fresh domain and recorded there.
     let replay = td.extended("b");
@@ -271,4 +273,70 @@ fn write_mcap(file: &Path, schema: &str, encoding: &str, topic: &str, data: &str
     w.write_to_known_channel(&header, data.as_bytes())
         .expect("message");
     w.finish().expect("finish");
+}
+
+/// Reads a recording with MCAP's own Python reader (every message, chunk CRCs checked) and decodes its camera
+/// frames with Foxglove's published `foxglove.RawImage` (PyPI foxglove-schemas-protobuf), checking the schema the
+/// file carries field by field against it; prints what it checked as JSON.
+const FOXGLOVE_CHECK: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from google.protobuf import descriptor_pb2, descriptor_pool
+
+counts, frames = {}, 0
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f, validate_crcs=True)
+    for schema, channel, message in reader.iter_messages():
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        if schema.name != "foxglove.RawImage":
+            json.loads(message.data)
+            continue
+        assert schema.encoding == "protobuf", schema.encoding
+        pool = descriptor_pool.DescriptorPool()
+        for proto in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+            pool.Add(proto)
+        ours = pool.FindMessageTypeByName("foxglove.RawImage")
+        for field in RawImage.DESCRIPTOR.fields:
+            mine = ours.fields_by_number[field.number]
+            assert (mine.name, mine.type, mine.message_type and mine.message_type.full_name) == (
+                field.name, field.type, field.message_type and field.message_type.full_name), field.name
+        image = RawImage.FromString(message.data)
+        assert image.encoding == "rgb8" and image.step == 3 * image.width, image.encoding
+        assert len(image.data) == image.step * image.height > 0, len(image.data)
+        assert abs(image.timestamp.ToNanoseconds() - message.log_time) < 1000, image.timestamp
+        frames += 1
+    summary = reader.get_summary()
+print(json.dumps({"messages": counts, "frames": frames, "summary_messages": summary.statistics.message_count}))
+"#;
+
+fn check_as_foxglove_would(file: &Path, entries: u64) {
+    let python = shared::paths::cache_dir().join("venv/bin/python");
+    let has = |module: &str| {
+        std::process::Command::new(&python)
+            .args(["-c", &format!("import {module}")])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !(has("mcap") && has("foxglove_schemas_protobuf")) {
+        eprintln!(
+            "SKIPPED the Foxglove check: {} has no mcap / foxglove-schemas-protobuf (scripts/setup installs them \
+             from scripts/requirements.txt)",
+            python.display()
+        );
+        return;
+    }
+    let out = std::process::Command::new(&python)
+        .args(["-c", FOXGLOVE_CHECK, path(file)])
+        .output()
+        .expect("the venv's python");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "the recording does not read as MCAP and Foxglove read it:\n{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let checked: serde_json::Value = serde_json::from_str(stdout.trim()).expect("the check's JSON");
+    assert_eq!(checked["frames"], 20, "{checked}");
+    assert_eq!(checked["summary_messages"], entries, "{checked}");
 }

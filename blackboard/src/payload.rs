@@ -250,6 +250,16 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
         }
     }
 
+    /// The sample of the entry's last accepted write whether or not it is still valid: what a recorder records (a
+    /// write it wakes for a little late is still a write, though its validity has run out since).
+    pub fn last_accepted(&mut self) -> Result<Option<PayloadView<'_, P>>> {
+        let entry = self.advance_to(|_| true)?;
+        match (&self.current, entry) {
+            (Some(s), Some(entry)) => Ok(Some(PayloadView { sample: s, entry })),
+            _ => Ok(None),
+        }
+    }
+
     /// Like [`latest`](Self::latest), as a handle that keeps the sample alive by itself. Each handle still alive
     /// holds one of the channel's 4 borrowed samples, so a holder keeps at most two or three.
     pub fn latest_shared(&mut self) -> Result<Option<SharedPayload<P>>> {
@@ -276,11 +286,16 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
     /// Makes the entry's current sample `current`; its entry header if the entry is valid and that sample is in
     /// hand.
     fn advance(&mut self) -> Result<Option<EntryHeader>> {
+        self.advance_to(|entry| entry.is_valid(clock::now_ns()))
+    }
+
+    /// [`advance`](Self::advance) for an entry that `wanted` accepts.
+    fn advance_to(&mut self, wanted: impl Fn(&EntryHeader) -> bool) -> Result<Option<EntryHeader>> {
         let Some(slot) = self.channel.space.entry(&self.channel.key) else {
             return Ok(None);
         };
         let entry = slot.header;
-        if !entry.is_valid(clock::now_ns()) || entry.kind() != P::KIND {
+        if !wanted(&entry) || entry.kind() != P::KIND {
             return Ok(None);
         }
         let want = (entry.payload_origin, entry.payload_seq);

@@ -429,7 +429,7 @@ fn take_sample<P: Recorded>(
     reader: &mut PayloadReader<'_, P>,
     content: fn(Payload<P>) -> Content,
 ) -> anyhow::Result<Option<(EntryHeader, Content)>> {
-    Ok(reader.latest()?.and_then(|v| {
+    Ok(reader.last_accepted()?.and_then(|v| {
         P::check(v.header(), v.data().len()).ok()?;
         Some((
             *v.entry(),
