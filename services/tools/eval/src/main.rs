@@ -62,8 +62,9 @@ pub struct Args {
     /// With `--select`: the cost limit, frames per second with `auto` on this machine.
     #[arg(long, default_value_t = 10.0)]
     pub min_fps: f64,
-    /// Vision model(s) to evaluate (repeat for several).
-    #[arg(long = "model", default_value = vision::DEFAULT_MODEL)]
+    /// Vision model(s) to evaluate (repeat for several; default: the built-in default, or with `--select`
+    /// every built-in model).
+    #[arg(long = "model")]
     pub models: Vec<String>,
     /// Feature choice(s): `cls`, `mean-patch`, `token:N` (repeat; skipped for models without token output).
     #[arg(long = "feature", default_value = "cls")]
@@ -122,6 +123,9 @@ fn main() -> Result<()> {
     let Some(data) = args.data.clone() else {
         return run_selection(&args);
     };
+    if args.models.is_empty() {
+        args.models.push(vision::DEFAULT_MODEL.to_owned());
+    }
     let evaluation = run::evaluate(&args, &data)?;
     let out = args
         .out

@@ -1,4 +1,5 @@
-//! `eval --select DIR...`: every built-in model × feature choice × memory on every folder, ranked by one score.
+//! `eval --select DIR...`: every built-in model (or those named with `--model`) × feature choice × memory on
+//! every folder, ranked by one score.
 //!
 //! **Score** = the mean over the folders of ½·(one-shot accuracy + incremental accuracy, uncorrected): the two
 //! protocols where every question is about a taught object, weighted alike, each folder alike (a folder with
@@ -151,7 +152,15 @@ pub fn select(args: &Args, folders: &[PathBuf]) -> Result<Selection> {
     let mut skipped = Vec::new();
     let mut datasets = Vec::new();
     let load = load_average();
-    for spec in registry.specs() {
+    let specs: Vec<ModelSpec> = if args.models.is_empty() {
+        registry.specs().to_vec()
+    } else {
+        args.models
+            .iter()
+            .map(|m| registry.select(m))
+            .collect::<Result<_, _>>()?
+    };
+    for spec in &specs {
         let (fps, engine) = match measure_cost(spec) {
             Ok(cost) => cost,
             Err(e) => {
