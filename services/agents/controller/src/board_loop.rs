@@ -1,6 +1,10 @@
 //! The controller on the blackboard: wakes on `text`, reads `features`, answers through [`Replies`], and
 //! around every spoken reply holds the listener guard on `audio`, sets `speaking`, writes `name` and
 //! `dialogue` (docs/paper.md, "Not hearing itself").
+//!
+//! It also wakes on every `features` write to keep the last seconds of frames ([`FeatureHistory`]): a
+//! teaching is offered the frames captured from the start of its utterance (the `audio` entry's header, when
+//! it is the utterance the transcript came from) to the moment the transcript arrives, beside the one in view.
 
 use std::time::{Duration, Instant};
 
@@ -9,6 +13,7 @@ use shared::payload::AudioHeader;
 use shared::value::ValueKind;
 use shared::{clock, keys, Audio, Features};
 
+use crate::history::{FeatureHistory, Frame};
 use crate::replies::{Replies, Reply, ShownName};
 use crate::voice::{RobotVoice, Spoken};
 
@@ -24,6 +29,10 @@ const DIALOGUE_MAX: usize = keys::declared_max_len(keys::DIALOGUE);
 /// perception agent in all).
 const FEATURE_RETRIES: usize = 10;
 const FEATURE_RETRY_PAUSE: Duration = Duration::from_millis(20);
+/// The longest a transcript may come after the end of the last utterance for that utterance to be taken as
+/// the one it came from (Whisper takes under a second in the process set, a few on a busy machine; a
+/// transcript put by hand has none).
+const TRANSCRIPT_AFTER_UTTERANCE: Duration = Duration::from_secs(5);
 /// How long a question waits for the next feature vector when none is valid: one validity of `features` (its
 /// declaration in `shared::keys`), the longest a running perception agent may be between two vectors.
 fn feature_wait() -> Duration {
@@ -37,6 +46,11 @@ pub struct Agent<'s> {
     /// Fires on every accepted `features` write: what a question waits on when no vector is valid.
     features_written: blackboard::Trigger,
     guard: PayloadWriter<'s, Audio>,
+    /// Read only for the header of the utterance a transcript came from: when it was said.
+    utterance: PayloadReader<'s, Audio>,
+    history: FeatureHistory,
+    /// Start and end (monotonic ns) of the listener's newest utterance.
+    last_utterance: Option<(u64, u64)>,
     replies: Replies,
     voice: RobotVoice,
     last_text_seq: u64,
@@ -47,6 +61,7 @@ struct Seen {
     values: Vec<f32>,
     age: Duration,
     model: String,
+    frame_seq: u64,
 }
 
 /// Timings of one exchange, for the log.
@@ -69,6 +84,9 @@ impl<'s> Agent<'s> {
             features: space.payload_reader::<Features>(keys::FEATURES)?,
             features_written: space.trigger(keys::FEATURES)?,
             guard: space.payload_writer::<Audio>(keys::AUDIO)?,
+            utterance: space.payload_reader::<Audio>(keys::AUDIO)?,
+            history: FeatureHistory::new(),
+            last_utterance: None,
             replies,
             voice,
             last_text_seq: 0,
@@ -83,16 +101,65 @@ impl<'s> Agent<'s> {
     /// Answers every transcript until SIGINT or SIGTERM.
     pub fn run(&mut self) -> Result<(), blackboard::Error> {
         let mut waiter = Waiter::new();
-        waiter.add_trigger(self.space.trigger(keys::TEXT)?);
+        let text = waiter.add_trigger(self.space.trigger(keys::TEXT)?);
+        let frames = waiter.add_trigger(self.space.trigger(keys::FEATURES)?);
+        let utterances = waiter.add_trigger(self.space.trigger(keys::AUDIO)?);
         // After the trigger exists, so that the `speaking` entry written here tells others it is listening.
         self.recover();
         tracing::info!("listening for commands on `{}`", keys::TEXT);
         waiter.run(|wake| {
-            if let Wake::Trigger(_, writes) = wake {
-                self.on_text(writes);
+            match wake {
+                Wake::Trigger(i, writes) if i == text => self.on_text(writes),
+                Wake::Trigger(i, _) if i == frames => self.record_frame(),
+                Wake::Trigger(i, _) if i == utterances => self.record_utterance(),
+                _ => {}
             }
             Flow::Continue
         })
+    }
+
+    /// Copies the newest valid features into the history.
+    fn record_frame(&mut self) {
+        let now = clock::now_ns();
+        match self.features.latest() {
+            Ok(Some(view)) => {
+                let header = *view.header();
+                let frame = Frame {
+                    seq: header.frame_seq,
+                    captured_ns: header.frame_captured_ns,
+                    model: header.model.as_str().to_owned(),
+                    values: view.data().to_vec(),
+                };
+                self.history.push(frame, now);
+            }
+            Ok(None) => {}
+            Err(e) => tracing::debug!("cannot read `features` for the history: {e}"),
+        }
+    }
+
+    /// Remembers when the listener's newest utterance was said: the transcript comes after it, when the
+    /// `audio` entry may have expired already (Whisper on a busy machine takes seconds).
+    fn record_utterance(&mut self) {
+        match self.utterance.latest() {
+            Ok(Some(view)) if view.entry().priority < GUARD_PRIORITY => {
+                let header = *view.header();
+                if header.start_ns <= header.end_ns {
+                    self.last_utterance = Some((header.start_ns, header.end_ns));
+                }
+            }
+            Ok(_) => {}
+            Err(e) => tracing::debug!("cannot read `audio` for the utterance's times: {e}"),
+        }
+    }
+
+    /// When the utterance that `text` (written at `text_written_ns`) was transcribed from began: the last
+    /// utterance heard, if it ended before the transcript and not long before. `None` for a transcript with
+    /// no utterance (put by hand).
+    fn utterance_start(&mut self, text_written_ns: u64) -> Option<u64> {
+        self.record_utterance();
+        let (start, end) = self.last_utterance?;
+        let gap = text_written_ns.checked_sub(end)?;
+        (Duration::from_nanos(gap) <= TRANSCRIPT_AFTER_UTTERANCE).then_some(start)
     }
 
     /// Clears what a controller killed while speaking left behind: a guard with no expiry would keep the
@@ -160,9 +227,32 @@ impl<'s> Agent<'s> {
         } else {
             None
         };
-        let reply = self
-            .replies
-            .handle(&command, seen.as_ref().map(|s| s.values.as_slice()));
+        let teaches = matches!(
+            command,
+            grammar::Command::Teach { .. } | grammar::Command::Correct { .. }
+        );
+        // Frames arrived while the transcript was waiting are part of "right after" the sentence.
+        self.record_frame();
+        let since = if teaches {
+            self.utterance_start(h.written_ns)
+        } else {
+            None
+        };
+        // The frames seen since the utterance began, other than the one in view, oldest first.
+        let earlier: Vec<&[f32]> = match (since, &seen) {
+            (Some(from), Some(seen)) => self
+                .history
+                .since(from, &seen.model, seen.frame_seq)
+                .into_iter()
+                .map(|f| f.values.as_slice())
+                .collect(),
+            _ => Vec::new(),
+        };
+        let reply = self.replies.handle_seen(
+            &command,
+            seen.as_ref().map(|s| s.values.as_slice()),
+            &earlier,
+        );
         timings.decided = woke.elapsed();
         let spoken = self.deliver(&heard, &reply);
         log_exchange(
@@ -248,6 +338,7 @@ impl<'s> Agent<'s> {
                     values,
                     age: Duration::from_nanos(now.saturating_sub(view.entry().written_ns)),
                     model: header.model.as_str().to_owned(),
+                    frame_seq: header.frame_seq,
                 })
             }
             Ok(None) => None,

@@ -4,13 +4,15 @@
 //!
 //! - [`dialogue`]: command + features → reply, with the memory file saved after every change (no blackboard);
 //! - [`voice`]: how replies are voiced (espeak-ng played, discarded, or written to files);
-//! - [`agent`]: the blackboard loop: triggers, the guard on `audio`, `speaking`, `name`, `dialogue`.
+//! - [`agent`]: the blackboard loop: triggers, the guard on `audio`, `speaking`, `name`, `dialogue`;
+//! - [`history`]: the last seconds of `features`, the frames a teaching may store beside the one in view.
 //!
 //! This crate must never lose a stored association silently: a damaged memory file is moved aside, not
 //! overwritten, and features of another dimension are refused rather than mixed in. It must never speak
 //! without holding the guard, and never leave the guard or `speaking` set after a reply.
 
 pub mod board_loop;
+pub mod history;
 pub mod replies;
 pub mod voice;
 

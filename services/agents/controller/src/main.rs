@@ -39,6 +39,11 @@ struct Args {
     /// Memory settings as TOML (e.g. `kind = "paper"` and `phi = 0.1`); overrides --memory-kind.
     #[arg(long)]
     memory_config: Option<PathBuf>,
+    /// Most keys one teaching stores, chosen among the frames seen from the start of the sentence to its
+    /// transcript (the frame in view always; 1: that frame only) [default: 5 with the default memory, 1 with
+    /// the paper's].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=64))]
+    teach_views: Option<u16>,
     /// Forget every name on start (the emptied memory is saved).
     #[arg(long)]
     forget_all: bool,
@@ -96,8 +101,15 @@ fn run(args: Args) -> anyhow::Result<()> {
     let store = MemoryStore::new(&path);
     // Held until the process ends: a second controller on this file stops here, before reading it.
     let _lock = store.lock()?;
-    let (replies, loaded) = Replies::open(config, store, args.forget_all)
+    let (mut replies, loaded) = Replies::open(config, store, args.forget_all)
         .with_context(|| format!("cannot open the memory {}", path.display()))?;
+    if let Some(n) = args.teach_views {
+        let views = memory::ViewSelection {
+            max_keys: usize::from(n),
+            ..replies.view_selection().clone()
+        };
+        replies.set_view_selection(views);
+    }
     report(&replies, &loaded, args.forget_all);
     let Some(space) = program.connect()? else {
         return Ok(());
@@ -127,5 +139,6 @@ fn report(replies: &Replies, loaded: &Loaded, forgot_all: bool) {
             "--forget-all: every name was forgotten and the empty memory saved to {path}"
         );
     }
-    tracing::info!(kind = ?memory.kind(), names = memory.names().len(), keys = memory.len(), "memory ready");
+    tracing::info!(kind = ?memory.kind(), names = memory.names().len(), keys = memory.len(),
+        teach_views = replies.view_selection().max_keys, "memory ready");
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use grammar::{Command, Ignored};
 use memory::{
     decodable_names, Answer, AssociationMemory, Associations, MemoryConfig, MemoryError,
-    MemoryStore, NoIdea, StoreError,
+    MemoryStore, NoIdea, StoreError, ViewSelection, ViewsTaught,
 };
 
 /// The dimension tried first when a memory file is loaded, and the dimension of a new empty memory: the
@@ -75,6 +75,8 @@ pub enum Event {
         corrected: bool,
         /// Keys stored afterwards.
         keys: usize,
+        /// Views offered (the one in view and the earlier frames of the sentence) and keys they added.
+        views: ViewsTaught,
     },
     /// The memory named the view.
     Answered {
@@ -219,6 +221,7 @@ pub struct Replies {
     config: MemoryConfig,
     memory: Box<dyn AssociationMemory>,
     store: MemoryStore,
+    views: ViewSelection,
 }
 
 impl Replies {
@@ -248,10 +251,16 @@ impl Replies {
             Err(e) => return Err(e.into()),
         };
         let memory = config.build(set)?;
+        let views = match config {
+            // The paper teaches from the frame in view; its profile stays the paper's.
+            MemoryConfig::Paper(_) => ViewSelection::one_view(),
+            MemoryConfig::Default(_) => ViewSelection::default(),
+        };
         let mut replies = Self {
             config,
             memory,
             store,
+            views,
         };
         if forget_all {
             replies.memory.forget_all();
@@ -270,11 +279,33 @@ impl Replies {
         &self.store
     }
 
+    /// How a teaching chooses among the views it is offered.
+    pub fn view_selection(&self) -> &ViewSelection {
+        &self.views
+    }
+
+    /// Sets how a teaching chooses among its views (`ViewSelection::one_view()`: the view in sight only).
+    pub fn set_view_selection(&mut self, views: ViewSelection) {
+        self.views = views;
+    }
+
     /// Carries out `command` for the object whose features are `seen` (`None`: no valid features).
     pub fn handle(&mut self, command: &Command, seen: Option<&[f32]>) -> Reply {
+        self.handle_seen(command, seen, &[])
+    }
+
+    /// Like [`handle`](Self::handle), with `earlier`: the features of the frames seen while the command was
+    /// said, oldest first, which a teaching or correction may store beside `seen` (see
+    /// [`memory::select_views`]); features of another dimension than `seen` are left out.
+    pub fn handle_seen(
+        &mut self,
+        command: &Command,
+        seen: Option<&[f32]>,
+        earlier: &[&[f32]],
+    ) -> Reply {
         match command {
-            Command::Teach { name } => self.learn(name.as_str(), false, seen),
-            Command::Correct { name } => self.learn(name.as_str(), true, seen),
+            Command::Teach { name } => self.learn(name.as_str(), false, seen, earlier),
+            Command::Correct { name } => self.learn(name.as_str(), true, seen, earlier),
             Command::Ask => self.ask(seen),
             Command::Forget { name } => self.forget(name.as_str()),
             Command::ForgetAll => self.forget_all(),
@@ -282,7 +313,13 @@ impl Replies {
         }
     }
 
-    fn learn(&mut self, name: &str, corrected: bool, seen: Option<&[f32]>) -> Reply {
+    fn learn(
+        &mut self,
+        name: &str,
+        corrected: bool,
+        seen: Option<&[f32]>,
+        earlier: &[&[f32]],
+    ) -> Reply {
         let Some(feature) = seen else {
             return Reply::saying(phrases::CANNOT_SEE, Event::CannotSee);
         };
@@ -306,19 +343,23 @@ impl Replies {
             }
         }
         let started = Instant::now();
-        let result = if corrected {
-            self.memory.correct(name, feature)
-        } else {
-            self.memory.teach(name, feature)
-        };
+        let mut views: Vec<&[f32]> = earlier
+            .iter()
+            .copied()
+            .filter(|v| v.len() == feature.len())
+            .collect();
+        views.push(feature);
+        let result =
+            memory::teach_views(self.memory.as_mut(), name, &views, corrected, &self.views);
         let memory_time = started.elapsed();
         let mut reply = match result {
-            Ok(()) => {
+            Ok(views) => {
                 self.warn_past_capacity();
                 let event = Event::Taught {
                     name: name.to_owned(),
                     corrected,
                     keys: self.memory.len(),
+                    views,
                 };
                 let mut reply = Reply::saying(phrases::OK, event);
                 reply.name = ShownName::Show(name.to_owned());
