@@ -320,15 +320,8 @@ fn run_markdown(s: &mut String, run: &RunResult, memories: &[MemoryChoice], file
         );
         header(s, &["gap °", "images"], memories);
         for b in bins {
-            let mut row = format!("| {} | {} |", b.gap, b.count);
-            for m in memories {
-                let _ = write!(
-                    row,
-                    " {} |",
-                    b.accuracy.get(m.name()).map_or("–".to_owned(), |a| pct(*a))
-                );
-            }
-            let _ = writeln!(s, "{row}");
+            let cells = cells(memories, |m| b.accuracy.get(m).copied());
+            let _ = writeln!(s, "| {} | {} |{cells}", b.gap, b.count);
         }
         let _ = writeln!(s, "| mean over gaps | |{}", mean_gap_cells(bins, memories));
         if let Some(f) = &files.view_gap {
@@ -381,15 +374,8 @@ fn multi_view_markdown(
     );
     header(s, &["views offered", "keys stored per class"], memories);
     for r in &mv.rows {
-        let mut row = format!("| {} | {:.2} |", r.offered, r.keys_per_class);
-        for m in memories {
-            let _ = write!(
-                row,
-                " {} |",
-                r.accuracy.get(m.name()).map_or("–".to_owned(), |a| pct(*a))
-            );
-        }
-        let _ = writeln!(s, "{row}");
+        let cells = cells(memories, |m| r.accuracy.get(m).copied());
+        let _ = writeln!(s, "| {} | {:.2} |{cells}", r.offered, r.keys_per_class);
     }
     let [s0, s10, s50] = mv.same_class_similarity;
     let [o50, o90, o100] = mv.other_class_similarity;
@@ -404,13 +390,14 @@ fn multi_view_markdown(
 }
 
 fn mean_gap_cells(bins: &[crate::protocols::GapBin], memories: &[MemoryChoice]) -> String {
+    cells(memories, |m| mean_gap(bins, m))
+}
+
+/// One table cell per memory, ` 12.3 |` each (`–` where `value` of the memory's name has none).
+fn cells(memories: &[MemoryChoice], value: impl Fn(&str) -> Option<f64>) -> String {
     let mut cells = String::new();
     for m in memories {
-        let _ = write!(
-            cells,
-            " {} |",
-            mean_gap(bins, m.name()).map_or("–".to_owned(), pct)
-        );
+        let _ = write!(cells, " {} |", value(m.name()).map_or("–".to_owned(), pct));
     }
     cells
 }
