@@ -84,16 +84,7 @@ pub fn plots(
             }
         }
         if let Some(bins) = &run.view_gap {
-            let series = memories
-                .iter()
-                .map(|m| Series {
-                    label: m.name().to_owned(),
-                    points: bins
-                        .iter()
-                        .filter_map(|b| b.accuracy.get(m.name()).map(|a| (b.gap as f64, *a)))
-                        .collect(),
-                })
-                .collect();
+            let series = per_memory(memories, bins, |b| (b.gap as f64, &b.accuracy));
             files.view_gap = Some(draw(
                 "view-gap",
                 Chart {
@@ -142,17 +133,7 @@ pub fn plots(
             )?);
         }
         if let Some(mv) = &run.multi_view {
-            let series = memories
-                .iter()
-                .map(|m| Series {
-                    label: m.name().to_owned(),
-                    points: mv
-                        .rows
-                        .iter()
-                        .filter_map(|r| r.accuracy.get(m.name()).map(|a| (r.offered as f64, *a)))
-                        .collect(),
-                })
-                .collect();
+            let series = per_memory(memories, &mv.rows, |r| (r.offered as f64, &r.accuracy));
             files.multi_view = Some(draw(
                 "multi-view",
                 Chart {
@@ -168,6 +149,27 @@ pub fn plots(
         all.push(files);
     }
     Ok(all)
+}
+
+/// One line per memory through the points of `items`: `point` gives an item's x and its accuracy per memory.
+fn per_memory<T>(
+    memories: &[MemoryChoice],
+    items: &[T],
+    point: impl Fn(&T) -> (f64, &std::collections::BTreeMap<String, f64>),
+) -> Vec<Series> {
+    memories
+        .iter()
+        .map(|m| Series {
+            label: m.name().to_owned(),
+            points: items
+                .iter()
+                .filter_map(|item| {
+                    let (x, accuracy) = point(item);
+                    accuracy.get(m.name()).map(|a| (x, *a))
+                })
+                .collect(),
+        })
+        .collect()
 }
 
 fn curve_points(c: &Curve) -> Vec<(f64, f64)> {
