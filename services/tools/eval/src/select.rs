@@ -10,7 +10,9 @@
 //! in the same run on a 640×480 frame (the camera's size): median of [`TIMED`] calls after [`WARM_UP`]. The
 //! measurement is only as quiet as the machine; the table prints its load average beside it.
 //!
-//! The winner is the best-scoring eligible row; rows over the cost limit stay in the table, marked.
+//! The winner is the best-scoring eligible row of a memory the controller runs (`default`, `paper` and their
+//! variants: the `memory` crate's own); `1nn` is the baseline each is held against, ranked beside them but never
+//! the winner. Rows over the cost limit stay in the table, marked.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -21,6 +23,7 @@ use serde::Serialize;
 use vision::{Embedder, EmbedderOptions, FeatureSelect, ModelRegistry, ModelSpec, RgbFrame};
 
 use crate::dataset::Dataset;
+use crate::judges::MemoryChoice;
 use crate::run::{self, Evaluation};
 use crate::{Args, Protocol};
 
@@ -56,6 +59,8 @@ pub struct Row {
     pub score: f64,
     /// Whether the model meets the cost limit.
     pub eligible: bool,
+    /// Whether the memory is one the controller runs (not the `1nn` baseline).
+    pub deployable: bool,
 }
 
 /// The whole selection, as written to JSON.
@@ -78,9 +83,9 @@ pub struct Selection {
 }
 
 impl Selection {
-    /// The best eligible row.
+    /// The best eligible row of a memory the controller runs.
     pub fn winner(&self) -> Option<&Row> {
-        self.rows.iter().find(|r| r.eligible)
+        self.rows.iter().find(|r| r.eligible && r.deployable)
     }
 }
 
@@ -201,6 +206,7 @@ pub fn select(args: &Args, folders: &[PathBuf]) -> Result<Selection> {
                     corrected: Vec::new(),
                     score: 0.0,
                     eligible,
+                    deployable: *memory != MemoryChoice::OneNn,
                 };
                 for evaluation in &evaluations {
                     let r = &evaluation.runs[i];
@@ -354,6 +360,7 @@ mod tests {
             corrected: vec![score],
             score,
             eligible,
+            deployable: true,
         }
     }
 
@@ -365,7 +372,15 @@ mod tests {
             min_fps: 10.0,
             load_average: Some(0.5),
             score: String::new(),
-            rows: vec![row("fast", 0.7, true), row("slow", 0.9, false)],
+            rows: vec![
+                Row {
+                    memory: "1nn".to_owned(),
+                    deployable: false,
+                    ..row("baseline", 0.8, true)
+                },
+                row("fast", 0.7, true),
+                row("slow", 0.9, false),
+            ],
             skipped: vec!["x: no file".into()],
         };
         assert_eq!(selection.winner().map(|r| r.model.as_str()), Some("fast"));
