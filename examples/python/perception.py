@@ -91,7 +91,11 @@ def main():
     parser.add_argument("--features-key", default="features")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     parser.add_argument("--priority", type=float, default=1.0)
+    parser.add_argument("--nice", type=int, default=0, choices=range(20), metavar="0-19",
+                        help="scheduling niceness, as the Rust agent's --nice (the model yields the cores to Whisper)")
     args = parser.parse_args()
+    if args.nice:
+        os.nice(args.nice)
 
     model = Model(model_spec(args.model_config, args.model), args.threads)
     # The supervisor stops agents with SIGTERM: end like Ctrl-C, so the space is closed and its memory freed.

@@ -10,6 +10,7 @@
 //! Python's `KeyboardInterrupt`, in a wait too), or let bad input from Python reach the daemon unchecked.
 
 mod errors;
+mod held;
 mod payloads;
 mod space;
 mod wait;

@@ -6,6 +6,7 @@
 //! agent keeps only the frames it is working on (copy with `numpy.array(frame)` to keep one longer).
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use blackboard::{PayloadReader, PayloadWriter, SharedPayload, Space};
 use numpy::ndarray::{ArrayView1, ArrayView3};
@@ -19,6 +20,7 @@ use shared::payload::{
 use shared::{clock, keys};
 
 use crate::errors::{bad, OrPy};
+use crate::held::{Held, OnThread, Returns};
 use crate::space::{options_of, outcome, PySpace};
 
 type Readers<P> = HashMap<String, PayloadReader<'static, P>>;
@@ -34,6 +36,14 @@ pub struct Ports {
     frames_out: Writers<Frame>,
     features_out: Writers<Features>,
     audio_out: Writers<Audio>,
+    /// Samples whose last array went on another thread, released here before each read.
+    returns: Arc<Returns>,
+}
+
+impl Drop for Ports {
+    fn drop(&mut self) {
+        self.returns.close();
+    }
 }
 
 /// Extends the space's borrow to the life of the ports.
@@ -92,46 +102,29 @@ where
     outcome(py, verdict)
 }
 
-enum Held {
-    Frame(SharedPayload<Frame>),
-    Features(SharedPayload<Features>),
-    Audio(SharedPayload<Audio>),
-}
-
 /// The shared-memory sample under an array read from the blackboard: the array's `base`. It holds the sample
-/// while any array over it lives, and tells what the payload's header and entry say.
-#[pyclass(module = "whatisthis", unsendable)]
+/// while any array over it lives, and tells what the payload's header and entry say (on the thread that read
+/// it; the last array may go on any thread, see [`crate::held`]).
+#[pyclass(module = "whatisthis")]
 pub struct Payload {
-    held: Held,
-}
-
-impl Held {
-    /// The payload if it is of kind `P`.
-    fn shared<P: PayloadType>(&self) -> Option<&SharedPayload<P>> {
-        let any: &dyn std::any::Any = match self {
-            Held::Frame(p) => p,
-            Held::Features(p) => p,
-            Held::Audio(p) => p,
-        };
-        any.downcast_ref()
-    }
+    held: OnThread,
 }
 
 impl Payload {
-    fn entry(&self) -> shared::EntryHeader {
-        match &self.held {
+    fn entry(&self) -> PyResult<shared::EntryHeader> {
+        Ok(match self.held.get()? {
             Held::Frame(p) => *p.view().entry(),
             Held::Features(p) => *p.view().entry(),
             Held::Audio(p) => *p.view().entry(),
-        }
+        })
     }
 
-    fn tag(&self) -> shared::payload::PayloadTag {
-        match &self.held {
+    fn tag(&self) -> PyResult<shared::payload::PayloadTag> {
+        Ok(match self.held.get()? {
             Held::Frame(p) => *Frame::tag(p.view().header()),
             Held::Features(p) => *Features::tag(p.view().header()),
             Held::Audio(p) => *Audio::tag(p.view().header()),
-        }
+        })
     }
 }
 
@@ -142,7 +135,8 @@ impl Payload {
     /// tag (origin, seq, written_ns).
     #[getter]
     fn header<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let fields: Vec<(&str, u64)> = match &self.held {
+        let held = self.held.get()?;
+        let fields: Vec<(&str, u64)> = match held {
             Held::Frame(p) => {
                 let h = p.view().header();
                 let (width, height, format) = (h.width.into(), h.height.into(), h.format.into());
@@ -173,10 +167,10 @@ impl Payload {
         for (name, value) in fields {
             d.set_item(name, value)?;
         }
-        if let Held::Features(p) = &self.held {
+        if let Held::Features(p) = held {
             d.set_item("model", p.view().header().model.as_str())?;
         }
-        let tag = self.tag();
+        let tag = self.tag()?;
         d.set_item("origin", tag.origin)?;
         d.set_item("seq", tag.seq)?;
         d.set_item("written_ns", tag.written_ns)?;
@@ -185,20 +179,20 @@ impl Payload {
 
     /// The entry's sequence number when this payload was current.
     #[getter]
-    fn entry_seq(&self) -> u64 {
-        self.entry().seq
+    fn entry_seq(&self) -> PyResult<u64> {
+        Ok(self.entry()?.seq)
     }
 
     /// The priority it was written with.
     #[getter]
-    fn priority(&self) -> f64 {
-        self.entry().priority
+    fn priority(&self) -> PyResult<f64> {
+        Ok(self.entry()?.priority)
     }
 
     /// The writing agent's name.
     #[getter]
-    fn writer(&self) -> String {
-        self.entry().writer_name.as_str().to_owned()
+    fn writer(&self) -> PyResult<String> {
+        Ok(self.entry()?.writer_name.as_str().to_owned())
     }
 }
 
@@ -212,11 +206,13 @@ fn freeze<T, D>(array: &Bound<'_, numpy::PyArray<T, D>>) {
 fn array_over<'py, T: numpy::Element, D: numpy::ndarray::Dimension>(
     py: Python<'py>,
     held: Held,
+    returns: &Arc<Returns>,
     view: impl FnOnce(&Held) -> PyResult<numpy::ndarray::ArrayView<'_, T, D>>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let held = OnThread::new(held, returns);
     let base = Bound::new(py, Payload { held })?;
     let payload = base.borrow();
-    let elems = view(&payload.held)?;
+    let elems = view(payload.held.get()?)?;
     // SAFETY: the elements are the sample's, held by `base` until the array (its base) is gone; the sample is
     // never moved or reused while held.
     let array = unsafe { numpy::PyArray::borrow_from_array(&elems, base.clone().into_any()) };
@@ -260,6 +256,7 @@ type MaybeArray<'py> = PyResult<Option<Bound<'py, PyAny>>>;
 fn read_vector<'py, P: PayloadType>(
     py: Python<'py>,
     reader: &mut PayloadReader<'static, P>,
+    returns: &Arc<Returns>,
     hold: fn(SharedPayload<P>) -> Held,
 ) -> MaybeArray<'py>
 where
@@ -268,7 +265,7 @@ where
     let Some(p) = reader.latest_shared().or_py()? else {
         return Ok(None);
     };
-    let array = array_over(py, hold(p), |held| {
+    let array = array_over(py, hold(p), returns, |held| {
         held.shared::<P>()
             .map(|p| ArrayView1::from(p.view().data()))
             .ok_or_else(|| bad("not this kind of payload"))
@@ -290,11 +287,12 @@ impl PySpace {
         py: Python<'py>,
         key: &str,
     ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        self.ports.returns.release();
         let current = reader(&mut self.ports.frames_in, self.space.get(), key)?;
         let Some(p) = current.latest_shared().or_py()? else {
             return Ok(None);
         };
-        let array = array_over(py, Held::Frame(p), |held| {
+        let array = array_over(py, Held::Frame(p), &self.ports.returns, |held| {
             let Held::Frame(p) = held else {
                 return Err(bad("not a frame"));
             };
@@ -311,15 +309,17 @@ impl PySpace {
     /// The current feature vector of `key` as a read-only float32 array over the sample, or `None`.
     #[pyo3(signature = (key = keys::FEATURES))]
     fn read_features<'py>(&mut self, py: Python<'py>, key: &str) -> MaybeArray<'py> {
+        self.ports.returns.release();
         let features = reader(&mut self.ports.features_in, self.space.get(), key)?;
-        read_vector(py, features, Held::Features)
+        read_vector(py, features, &self.ports.returns, Held::Features)
     }
 
     /// The current audio of `key` (an utterance) as a read-only int16 array over the sample, or `None`.
     #[pyo3(signature = (key = keys::AUDIO))]
     fn read_audio<'py>(&mut self, py: Python<'py>, key: &str) -> MaybeArray<'py> {
+        self.ports.returns.release();
         let audio = reader(&mut self.ports.audio_in, self.space.get(), key)?;
-        read_vector(py, audio, Held::Audio)
+        read_vector(py, audio, &self.ports.returns, Held::Audio)
     }
 
     /// Writes a frame: `frame` is an H×W×3 uint8 array (RGB), copied once into a sample loaned from this

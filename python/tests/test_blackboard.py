@@ -118,7 +118,7 @@ def test_triggers_wake_on_accepted_writes_only_and_the_waiter_runs_timers(domain
         waiter.run(fails)
 
 
-def test_ctrl_c_ends_a_wait_and_python_keeps_its_handler(domain):
+def test_ctrl_c_ends_a_wait_and_an_idle_waiter_run_and_python_keeps_its_handler(domain):
     domain.start_daemon()
     code = """
         import signal, time, whatisthis
@@ -134,6 +134,16 @@ def test_ctrl_c_ends_a_wait_and_python_keeps_its_handler(domain):
             time.sleep(30)
         except KeyboardInterrupt:
             print("python still gets ctrl-c", flush=True)
+        # An idle agent's loop: nothing writes its key and its own timer is far off.
+        waiter = space.waiter()
+        waiter.add_trigger("never")
+        waiter.add_timer(60)
+        print("running", flush=True)
+        start = time.monotonic()
+        try:
+            waiter.run(lambda wake: print(f"woken by {wake}", flush=True))
+        except KeyboardInterrupt:
+            print(f"run interrupted after {time.monotonic() - start:.1f}", flush=True)
     """
     p = domain.python("-c", textwrap.dedent(code), stdout=subprocess.PIPE, text=True)
     assert p.stdout.readline().strip() == "waiting"
@@ -145,6 +155,12 @@ def test_ctrl_c_ends_a_wait_and_python_keeps_its_handler(domain):
     time.sleep(0.2)
     p.send_signal(signal.SIGINT)
     assert p.stdout.readline().strip() == "python still gets ctrl-c"
+    assert p.stdout.readline().strip() == "running"
+    time.sleep(0.3)
+    p.send_signal(signal.SIGINT)
+    line = p.stdout.readline().strip()
+    assert line.startswith("run interrupted after"), line
+    assert float(line.split()[-1]) < 5
     assert p.wait(10) == 0
 
 

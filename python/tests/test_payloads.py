@@ -4,8 +4,10 @@ array's address in the camera's shared memory), Python's features naming an obje
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -52,6 +54,33 @@ def test_a_rust_cameras_frame_is_read_in_place(domain):
     assert np.array_equal(frame, copy), "a held frame is not overwritten by newer ones"
     assert space.read_frame().ctypes.data != frame.ctypes.data
     del frame, payload
+
+
+def test_a_frame_dropped_on_another_thread_gives_its_sample_back(domain, monkeypatch):
+    domain.start_daemon()
+    space = domain.space("threads")
+    unraisable = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+
+    def work(box):
+        frame = box.pop()
+        total = int(frame.sum(dtype=np.int64))  # the pixels may be read on any thread
+        with pytest.raises(RuntimeError, match="thread that read"):
+            frame.base.header
+        del frame  # the last reference: the array and its sample go here, on the worker's thread
+        return total
+
+    assert space.read_frame("frames") is None, "nothing written yet (and the reader now subscribed)"
+    with ThreadPoolExecutor(1) as pool:
+        # Three times the channel's 4 borrowed samples: a sample lost with each array would stop the reads.
+        for i in range(12):
+            assert space.write_frame(np.full((48, 64, 3), i, np.uint8), frame_seq=i, key="frames")
+            frame = space.read_frame("frames")
+            assert frame is not None and frame.base.header["frame_seq"] == i
+            box = [frame]
+            del frame
+            assert pool.submit(work, box).result() == i * 48 * 64 * 3
+    assert unraisable == []
 
 
 def random_view(rng, base, noise):

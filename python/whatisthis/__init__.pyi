@@ -46,7 +46,11 @@ class Entry:
     value: Optional[Value]
 
 class Payload:
-    """The shared-memory sample under an array read from the blackboard (the array's `base`)."""
+    """The shared-memory sample under an array read from the blackboard (the array's `base`).
+
+    Its properties are read on the thread that read the payload (elsewhere they raise RuntimeError); the array's
+    data may be read on any thread, and the last array may go on any thread: its sample is then handed back and
+    released by the space's thread at its next read."""
     @property
     def header(self) -> dict[str, Union[int, str]]:
         """The payload's header (frame: width, height, frame_seq, captured_ns; features: dim, frame_seq,

@@ -50,10 +50,10 @@ impl CommandSpec {
         Self::from_parts(first, rest)
     }
 
-    /// Finds the binary: a path containing `/` is taken as it is; a bare name is looked up in `dirs`, then in
-    /// `PATH`.
-    pub fn resolve(&self, dirs: &[PathBuf]) -> Result<PathBuf, String> {
-        resolve_binary(&self.program, dirs)
+    /// Finds the binary: a path containing `/` is taken as it is, a relative one against `workdir` (the
+    /// agents' folder, when the process set names one); a bare name is looked up in `dirs`, then in `PATH`.
+    pub fn resolve(&self, dirs: &[PathBuf], workdir: Option<&Path>) -> Result<PathBuf, String> {
+        resolve_binary(&self.program, dirs, workdir)
     }
 }
 
@@ -247,9 +247,16 @@ fn is_executable(p: &Path) -> bool {
 }
 
 /// Finds `program` (see [`CommandSpec::resolve`]); the error says where it looked and how to build it.
-pub fn resolve_binary(program: &str, dirs: &[PathBuf]) -> Result<PathBuf, String> {
+pub fn resolve_binary(
+    program: &str,
+    dirs: &[PathBuf],
+    workdir: Option<&Path>,
+) -> Result<PathBuf, String> {
     if program.contains('/') {
-        let p = PathBuf::from(program);
+        let p = match workdir {
+            Some(w) => w.join(program),
+            None => PathBuf::from(program),
+        };
         return if is_executable(&p) {
             Ok(p)
         } else if p.exists() {
@@ -343,9 +350,14 @@ mod tests {
 
     #[test]
     fn a_missing_binary_says_where_it_looked() {
-        let e = resolve_binary("no-such-agent-bin", &[PathBuf::from("/nowhere")]).unwrap_err();
+        let e =
+            resolve_binary("no-such-agent-bin", &[PathBuf::from("/nowhere")], None).unwrap_err();
         assert!(e.contains("/nowhere") && e.contains("cargo build"), "{e}");
-        assert!(resolve_binary("/no/such/file", &[]).is_err());
-        assert!(resolve_binary("sh", &[]).is_ok());
+        assert!(resolve_binary("/no/such/file", &[], None).is_err());
+        assert!(resolve_binary("sh", &[], None).is_ok());
+        // A relative path is the agents' folder's.
+        let sh = resolve_binary("bin/sh", &[], Some(Path::new("/"))).unwrap();
+        assert_eq!(sh, Path::new("/bin/sh"));
+        assert!(resolve_binary("./no-such-file", &[], Some(Path::new("/"))).is_err());
     }
 }

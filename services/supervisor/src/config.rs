@@ -106,6 +106,9 @@ pub struct Settings {
     pub log_dir: Option<PathBuf>,
     /// Folders searched for agent binaries before `PATH`.
     pub bin_dirs: Vec<PathBuf>,
+    /// The folder agents run in, against which relative paths in their command lines are taken (default: the
+    /// supervisor's own working directory).
+    pub workdir: Option<PathBuf>,
 }
 
 /// A loaded and checked process set.
@@ -213,6 +216,7 @@ struct SupervisorSection {
     log_dir: Option<String>,
     #[serde(default)]
     bin_dirs: Vec<String>,
+    workdir: Option<String>,
 }
 
 /// A section of the file with the restart-policy keys that `[defaults]` and every `[[agent]]` take, declared
@@ -492,6 +496,15 @@ fn settings(s: &SupervisorSection, base: &Path) -> Result<Settings, String> {
         let p = PathBuf::from(command_line::expand(d).map_err(|e| e.to_string())?);
         Ok(if p.is_absolute() { p } else { base.join(p) })
     };
+    // Checked at load: an agent started in a folder that is not there would fail each start with a less clear
+    // error, and `swap` would take paths against it.
+    let workdir = |d: &str| -> Result<PathBuf, String> {
+        let p = dir(d)?;
+        std::path::absolute(&p)
+            .ok()
+            .filter(|p| p.is_dir())
+            .ok_or_else(|| format!("workdir {d:?} ({}) is not a folder", p.display()))
+    };
     Ok(Settings {
         stop_timeout: secs("stop_timeout", s.stop_timeout.unwrap_or(3.0))?,
         ready_timeout: secs("ready_timeout", s.ready_timeout.unwrap_or(10.0))?,
@@ -501,6 +514,7 @@ fn settings(s: &SupervisorSection, base: &Path) -> Result<Settings, String> {
             .iter()
             .map(|d| dir(d))
             .collect::<Result<_, _>>()?,
+        workdir: s.workdir.as_deref().map(workdir).transpose()?,
     })
 }
 
@@ -570,6 +584,26 @@ args = ["--source", "folder:/data/images"]
         assert_eq!(set.agents[1].policy.max_restarts, 4);
         assert_eq!(set.agents[1].command.args, ["--source", "v4l:0"]);
         assert_eq!(set.settings.stop_timeout, Duration::from_secs(2));
+    }
+
+    #[test]
+    fn workdir_is_the_files_folders_and_must_exist() {
+        let with = |workdir: &str| {
+            GOOD.replacen(
+                "[supervisor]\n",
+                &format!("[supervisor]\nworkdir = {workdir:?}\n"),
+                1,
+            )
+        };
+        assert_eq!(p(GOOD, None).unwrap().settings.workdir, None);
+        // Relative to the file's folder (/etc), as the other paths of the section.
+        let set = p(&with(".."), None).unwrap();
+        assert_eq!(set.settings.workdir.as_deref(), Some(Path::new("/etc/..")));
+        let e = p(&with("no-such-folder"), None).unwrap_err().to_string();
+        assert!(
+            e.contains("workdir") && e.contains("/etc/no-such-folder"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -180,7 +180,7 @@ fn warn_missing(set: &supervisor::ProcessSet) -> usize {
     let dirs = supervisor::supervisor::bin_dirs(set);
     let mut n = 0;
     for a in &set.agents {
-        if let Err(e) = a.command.resolve(&dirs) {
+        if let Err(e) = a.command.resolve(&dirs, set.settings.workdir.as_deref()) {
             eprintln!(
                 "supervisor: warning: agent {}: {e}; it will be reported as failed",
                 a.name
@@ -203,7 +203,7 @@ fn check(args: &SetArgs) -> anyhow::Result<u8> {
     );
     let mut missing = 0;
     for a in &set.agents {
-        let found = match a.command.resolve(&dirs) {
+        let found = match a.command.resolve(&dirs, set.settings.workdir.as_deref()) {
             Ok(p) => p.display().to_string(),
             Err(e) => {
                 missing += 1;

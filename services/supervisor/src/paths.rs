@@ -7,6 +7,12 @@ use std::path::{Path, PathBuf};
 
 use shared::Domain;
 
+/// The `bin` folder of the project's Python venv (`$WHATISTHIS_CACHE/venv`, made by `scripts/fetch-models`, with
+/// the `whatisthis` package `scripts/setup` installs): an agent's `python` is this venv's interpreter.
+pub fn python_bin_dir() -> PathBuf {
+    shared::paths::cache_dir().join("venv").join("bin")
+}
+
 /// The run directory of `domain`'s supervisor.
 pub fn run_dir(domain: &Domain) -> PathBuf {
     domain.root().join("supervisor")

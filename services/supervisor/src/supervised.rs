@@ -78,6 +78,15 @@ struct Stop {
     then: AfterStop,
 }
 
+/// The agents' `PATH`: the project's Python venv first (what a Python agent runs, `python` or a subprocess of
+/// its own, is the interpreter with the `whatisthis` package), then the supervisor's.
+fn agent_path() -> std::ffi::OsString {
+    let venv = crate::paths::python_bin_dir();
+    let inherited = std::env::var_os("PATH").unwrap_or_default();
+    let dirs = std::iter::once(venv).chain(std::env::split_paths(&inherited));
+    std::env::join_paths(dirs).unwrap_or(inherited)
+}
+
 /// What the agent's processes need from the supervisor.
 #[derive(Debug, Clone)]
 pub struct Launch {
@@ -85,6 +94,8 @@ pub struct Launch {
     pub domain: Domain,
     /// Folders searched for binaries before `PATH`.
     pub bin_dirs: Vec<PathBuf>,
+    /// The folder agents run in; `None`: the supervisor's own.
+    pub workdir: Option<PathBuf>,
     /// SIGTERM-to-SIGKILL delay.
     pub stop_timeout: Duration,
 }
@@ -221,7 +232,10 @@ impl Agent {
     }
 
     fn spawn(&mut self, launch: &Launch) -> Result<Child, String> {
-        let program = self.spec.command.resolve(&launch.bin_dirs)?;
+        let program = self
+            .spec
+            .command
+            .resolve(&launch.bin_dirs, launch.workdir.as_deref())?;
         let args = crate::command_line::expand_patterns(&self.spec.command.args)?;
         let mut log = crate::paths::create_private_file(&self.log, false)
             .map_err(|e| format!("cannot open its log {}: {e}", self.log.display()))?;
@@ -239,12 +253,16 @@ impl Agent {
         // Logs are files: no colour codes, unless the config asks for them.
         cmd.args(&args)
             .env("NO_COLOR", "1")
+            .env("PATH", agent_path())
             .envs(&self.spec.env)
             .env(shared::domain::DOMAIN_ENV, launch.domain.name())
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(err)
             .process_group(0);
+        if let Some(dir) = &launch.workdir {
+            cmd.current_dir(dir);
+        }
         let cpus = cpu_set(&self.spec.cpus);
         // SAFETY: prctl and sched_setaffinity are async-signal-safe system calls on the child's own attributes;
         // the CPU set was built before the fork, so nothing here allocates.

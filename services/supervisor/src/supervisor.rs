@@ -191,6 +191,7 @@ impl Supervisor {
         let launch = Launch {
             domain: domain.clone(),
             bin_dirs: bin_dirs(&set),
+            workdir: set.settings.workdir.clone(),
             stop_timeout: set.settings.stop_timeout,
         };
         let left = connection::clean_domain(&domain);
@@ -418,7 +419,7 @@ impl Supervisor {
             }
             Request::Restart { name } => self.restart_or_swap(stream, &name, None),
             Request::Swap { name, spec } => match CommandSpec::parse(&spec) {
-                Ok(c) => match c.resolve(&self.launch.bin_dirs) {
+                Ok(c) => match c.resolve(&self.launch.bin_dirs, self.launch.workdir.as_deref()) {
                     Ok(_) => self.restart_or_swap(stream, &name, Some(c)),
                     Err(e) => reply(
                         &mut stream,
@@ -638,8 +639,9 @@ fn take_lock(domain: &Domain) -> Result<std::fs::File, SupervisorError> {
     Ok(f)
 }
 
-/// Folders searched for agent binaries before `PATH`: the config's `bin_dirs`, then the folder of the
-/// supervisor's own binary (where cargo puts every binary of the workspace).
+/// Folders searched for agent binaries before `PATH`: the config's `bin_dirs`, the folder of the supervisor's
+/// own binary (where cargo puts every binary of the workspace), then the project's Python venv (so `python` is
+/// the interpreter with the `whatisthis` package, as it is on the agents' `PATH`).
 pub fn bin_dirs(set: &ProcessSet) -> Vec<PathBuf> {
     let mut dirs = set.settings.bin_dirs.clone();
     if let Some(dir) = std::env::current_exe()
@@ -648,6 +650,7 @@ pub fn bin_dirs(set: &ProcessSet) -> Vec<PathBuf> {
     {
         dirs.push(dir);
     }
+    dirs.push(paths::python_bin_dir());
     dirs
 }
 
