@@ -34,33 +34,36 @@ pub const TIMED: usize = 15;
 /// The camera's frame size.
 const FRAME: (u32, u32) = (640, 480);
 
-/// One model × feature × memory, over every folder.
+/// One model × feature × memory, over every folder: `model`, its `feature` choice and that feature's length
+/// `dim`, the `memory`; `fps`, the frames per second on this machine (`auto`, 2 threads; `frames_per_second`
+/// in JSON) and the `engine` `auto` took; `per_folder` accuracies (flattened in JSON); the `score` (see the
+/// module documentation); whether the model meets the cost limit (`eligible`) and whether the memory is one
+/// the controller runs (`deployable`: not the `1nn` baseline).
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
-    /// Model name.
     pub model: String,
-    /// Feature choice.
     pub feature: String,
-    /// Feature length.
     pub dim: usize,
-    /// Memory name.
     pub memory: String,
-    /// Frames per second on this machine (`auto`, 2 threads).
+    #[serde(rename = "frames_per_second")]
     pub fps: f64,
-    /// The engine `auto` took.
     pub engine: String,
-    /// Per folder, in the order given: one-shot accuracy.
-    pub one_shot: Vec<f64>,
-    /// Per folder: incremental accuracy (mean over classes named, uncorrected).
-    pub incremental: Vec<f64>,
-    /// Per folder: incremental accuracy correcting the newest class (informative, not in the score).
-    pub corrected: Vec<f64>,
-    /// The score (see the module documentation).
+    #[serde(flatten)]
+    pub per_folder: PerFolder,
     pub score: f64,
-    /// Whether the model meets the cost limit.
     pub eligible: bool,
-    /// Whether the memory is one the controller runs (not the `1nn` baseline).
     pub deployable: bool,
+}
+
+/// Accuracies of one row per folder, in the order given (see [`Row`]).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct PerFolder {
+    /// One-shot accuracy.
+    pub one_shot: Vec<f64>,
+    /// Incremental accuracy, uncorrected.
+    pub incremental: Vec<f64>,
+    /// Incremental accuracy correcting the newest class.
+    pub corrected: Vec<f64>,
 }
 
 /// The whole selection, as written to JSON.
@@ -201,9 +204,7 @@ pub fn select(args: &Args, folders: &[PathBuf]) -> Result<Selection> {
                     memory: name.to_owned(),
                     fps,
                     engine: engine.clone(),
-                    one_shot: Vec::new(),
-                    incremental: Vec::new(),
-                    corrected: Vec::new(),
+                    per_folder: PerFolder::default(),
                     score: 0.0,
                     eligible,
                     deployable: *memory != MemoryChoice::OneNn,
@@ -217,11 +218,11 @@ pub fn select(args: &Args, folders: &[PathBuf]) -> Result<Selection> {
                     let (Some(o), Some(w), Some(c)) = (one_shot, without, with) else {
                         anyhow::bail!("{}: no result for memory `{name}`", evaluation.path);
                     };
-                    row.one_shot.push(o.accuracy);
-                    row.incremental.push(w.mean);
-                    row.corrected.push(c.mean);
+                    row.per_folder.one_shot.push(o.accuracy);
+                    row.per_folder.incremental.push(w.mean);
+                    row.per_folder.corrected.push(c.mean);
                 }
-                row.score = score(&row.one_shot, &row.incremental);
+                row.score = score(&row.per_folder.one_shot, &row.per_folder.incremental);
                 rows.push(row);
             }
         }
@@ -305,13 +306,14 @@ pub fn markdown(selection: &Selection) -> String {
             "| {rank} | {} | {} | {} | {} | {:.0} ({}) |",
             r.model, r.feature, r.dim, r.memory, r.fps, r.engine
         );
-        for k in 0..r.one_shot.len() {
+        let f = &r.per_folder;
+        for k in 0..f.one_shot.len() {
             let _ = write!(
                 s,
                 " {:.1} | {:.1} | {:.1} |",
-                100.0 * r.one_shot[k],
-                100.0 * r.incremental[k],
-                100.0 * r.corrected[k]
+                100.0 * f.one_shot[k],
+                100.0 * f.incremental[k],
+                100.0 * f.corrected[k]
             );
         }
         let _ = writeln!(s, " **{:.1}** |", 100.0 * r.score);
@@ -355,9 +357,11 @@ mod tests {
             memory: "default".to_owned(),
             fps: if eligible { 30.0 } else { 5.0 },
             engine: "cpu".to_owned(),
-            one_shot: vec![score],
-            incremental: vec![score],
-            corrected: vec![score],
+            per_folder: PerFolder {
+                one_shot: vec![score],
+                incremental: vec![score],
+                corrected: vec![score],
+            },
             score,
             eligible,
             deployable: true,
