@@ -135,7 +135,7 @@ pub fn record(space: &Space, options: &Options) -> anyhow::Result<u8> {
     .with_context(|| format!("start the recording {}", options.output.display()))?;
     let mut tracked = Vec::new();
     for key in initial_keys(space, &options.keys) {
-        tracked.push(track(space, &key, false)?);
+        tracked.push(track(space, &key)?);
     }
     tracing::info!(
         "recording {} into {} ({:?} chunks); Ctrl-C ends it",
@@ -197,22 +197,17 @@ fn initial_keys(space: &Space, asked: &[String]) -> Vec<String> {
     all
 }
 
-/// A key to record; `new`: first written while recording, so every write it had is to be recorded (those before
-/// the recorder started are not).
-fn track<'s>(space: &'s Space, key: &str, new: bool) -> anyhow::Result<Tracked<'s>> {
-    let slot = space.entry(key);
+/// A key to record, every write of it from sequence 1 on (the keys there from the start begin where the
+/// recording begins instead: `run` sets their `seen` then).
+fn track<'s>(space: &'s Space, key: &str) -> anyhow::Result<Tracked<'s>> {
     // The kind is the declaration's or, for an undeclared key, the one it holds now (fixed by its first write).
     let kind = keys::spec(key)
         .map(|s| s.kind)
-        .or_else(|| slot.map(|s| s.header.kind()))
+        .or_else(|| space.entry(key).map(|s| s.header.kind()))
         .unwrap_or(ValueKind::Nothing);
     Ok(Tracked {
         key: key.to_owned(),
-        seen: if new {
-            0
-        } else {
-            slot.map_or(0, |s| s.header.seq)
-        },
+        seen: 0,
         source: Source::for_kind(space, key, kind)?,
         recorded: 0,
         missed: 0,
@@ -229,10 +224,19 @@ fn run<'s>(
 ) -> anyhow::Result<End> {
     let mut last_flush = Instant::now();
     let mut triggers = Vec::new();
+    let mut started = false;
     loop {
         // Triggers are kept from one waiter to the next; only a new key's is made.
         for t in &tracked[triggers.len()..] {
             triggers.push(space.trigger(&t.key)?);
+        }
+        if !started {
+            // The recording begins once every reader and trigger is in place: a write accepted while they were
+            // being made came before it, and no reader made later could have received it.
+            for t in tracked.iter_mut() {
+                t.seen = space.entry(&t.key).map_or(0, |s| s.header.seq);
+            }
+            started = true;
         }
         let mut waiter = Waiter::new();
         for t in triggers {
@@ -283,7 +287,7 @@ fn run<'s>(
             tracing::info!("recording {key}, first written now");
             // Its first writes came before its trigger was made: the current one is taken from the table with
             // the others, any earlier one counted as missed.
-            tracked.push(track(space, &key, true)?);
+            tracked.push(track(space, &key)?);
         }
     }
 }
