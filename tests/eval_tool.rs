@@ -1,7 +1,8 @@
 //! The evaluation tool end to end, as a user runs it: the real `eval` binary on a folder of real photos (scikit-
 //! image's and the scenario's rendered views of them, from the project cache), with the real default model. It
 //! writes its report, JSON and plots; a second run on a copy of the folder (new paths, new modification times)
-//! takes every feature from the cache; a missing folder is a clear error.
+//! takes every feature from the cache; a missing folder is a clear error. `--select` ranks a model's feature
+//! choices and memories on two folders and writes its table and JSON.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -149,6 +150,72 @@ fn a_missing_folder_is_a_clear_error() {
     let scratch = tempfile::tempdir().expect("scratch directory");
     let missing = scratch.path().join("no-such-folder");
     let output = eval(&["--data".as_ref(), missing.as_os_str()]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("no-such-folder"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn select_ranks_every_feature_choice_and_memory_of_a_model_over_folders() {
+    let scratch = tempfile::tempdir().expect("scratch directory");
+    let (a, b, out, cache) = (
+        scratch.path().join("set-a"),
+        scratch.path().join("set-b"),
+        scratch.path().join("out"),
+        scratch.path().join("cache"),
+    );
+    make_set(&a);
+    make_set(&b);
+    let output = eval(&[
+        "--select".as_ref(),
+        a.as_os_str(),
+        b.as_os_str(),
+        "--model".as_ref(),
+        "dinov2-s14".as_ref(),
+        // A debug build on a loaded machine may run under 10 frames/s; the ranking is what is checked here.
+        "--min-fps".as_ref(),
+        "0".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--cache".as_ref(),
+        cache.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(
+        output.status.success(),
+        "eval --select failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let selection: Value = serde_json::from_slice(&output.stdout).expect("one JSON object");
+    let rows = selection["rows"].as_array().expect("rows");
+    // cls and mean-patch, each with default, paper and 1nn.
+    assert_eq!(rows.len(), 6, "{selection}");
+    let scores: Vec<f64> = rows.iter().map(|r| r["score"].as_f64().unwrap()).collect();
+    assert!(
+        scores.windows(2).all(|w| w[0] >= w[1]),
+        "best first: {scores:?}"
+    );
+    for row in rows {
+        assert_eq!(row["one_shot"].as_array().map(Vec::len), Some(2), "{row}");
+        assert!(row["frames_per_second"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    let markdown = std::fs::read_to_string(out.join("select.md")).expect("select.md");
+    assert!(markdown.contains("**Winner: `dinov2-s14`"), "{markdown}");
+    assert!(
+        !markdown.contains("/ `1nn`**"),
+        "the baseline never wins: {markdown}"
+    );
+    assert!(out.join("select.json").is_file());
+}
+
+#[test]
+fn select_names_a_missing_folder_before_loading_any_model() {
+    let scratch = tempfile::tempdir().expect("scratch directory");
+    let good = scratch.path().join("good");
+    make_set(&good);
+    let missing = scratch.path().join("no-such-folder");
+    let output = eval(&["--select".as_ref(), good.as_os_str(), missing.as_os_str()]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("no-such-folder"), "{stderr}");
