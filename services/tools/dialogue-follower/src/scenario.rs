@@ -138,14 +138,17 @@ impl Scenario {
     }
 }
 
-/// Whether `reply` is one of `expect`, compared as the user hears it (case, punctuation and a/an aside).
+/// Whether `reply` is one of `expect`, compared as the user hears it: case, punctuation, a/an and the spaces
+/// between words aside, since the robot speaks "motor cycle" (Whisper's spelling of a taught "motorcycle") just
+/// as it speaks "motorcycle".
 pub fn accepts(expect: &[String], reply: &str) -> bool {
     let reply_n = normalise(reply);
+    let spoken = |s: &str| s.replace(' ', "");
     expect.iter().any(|e| {
         if e == ANY_NAME {
             reply_n == normalise(NO_IDEA) || reply_n.starts_with("this is ")
         } else {
-            normalise(e) == reply_n
+            spoken(&normalise(e)) == spoken(&reply_n)
         }
     })
 }
@@ -242,6 +245,9 @@ mod tests {
         let e = vec!["This is an apple.".to_string()];
         assert!(accepts(&e, "this is a apple"));
         assert!(!accepts(&e, "This is a pear."));
+        let compound = vec!["This is a motorcycle.".to_string()];
+        assert!(accepts(&compound, "This is a motor cycle."));
+        assert!(!accepts(&compound, "This is a motor."));
         let any = vec![ANY_NAME.to_string()];
         assert!(accepts(&any, "I have no idea."));
         assert!(accepts(&any, "This is a cup."));

@@ -3,7 +3,8 @@
 //! (scripts/scenario/latency.json: five objects taught, then 20 questions about other views of them), with every
 //! real process in release mode: daemon, camera (replayed photos), perception, listener (replayed espeak-ng
 //! recordings), transcriber, controller; the dialogue follower times each exchange and judges the replies. Also
-//! reports end of speech → transcript, and the replies' accuracy. Goal on the 2-core machine: p50 ≤ 1 s.
+//! reports end of speech → transcript, and the replies' accuracy, naming every wrong one. Goal on the 2-core
+//! machine: p50 ≤ 450 ms and p90 ≤ 600 ms, every reply right.
 
 use std::path::Path;
 use std::process::Command;
@@ -19,8 +20,9 @@ use crate::record::{Figure, Run};
 /// How long a child may take to say it is ready: the first model load of a cold cache is the slow part.
 const READY_TIMEOUT: Duration = Duration::from_secs(120);
 
-/// The goal of end of speech → start of the answer, p50, ms.
-const GOAL_MS: f64 = 1000.0;
+/// The goals of end of speech → start of the answer, p50 and p90, ms.
+const GOAL_P50_MS: f64 = 450.0;
+const GOAL_P90_MS: f64 = 600.0;
 
 /// End-to-end latency: end of a spoken question → start of the spoken answer.
 #[derive(Parser, Debug)]
@@ -63,7 +65,30 @@ struct Judgement {
 
 #[derive(Deserialize)]
 struct StepVerdict {
+    step: usize,
+    say: String,
+    expect: Vec<String>,
+    heard: Option<String>,
+    got: Option<String>,
     right: bool,
+}
+
+impl StepVerdict {
+    /// One line of the wrong replies' list.
+    fn line(&self) -> String {
+        let or_none = |s: &Option<String>| {
+            s.as_deref()
+                .map_or("nothing".to_owned(), |s| format!("{s:?}"))
+        };
+        format!(
+            "- step {}: said {:?}, heard {}, replied {} (right: {})\n",
+            self.step,
+            self.say,
+            or_none(&self.heard),
+            or_none(&self.got),
+            self.expect.join(" or ")
+        )
+    }
 }
 
 /// One stage's latencies over the questions.
@@ -280,35 +305,48 @@ fn summarise(
         format!(", {} extra exchanges", judgement.extra.len())
     };
     md += &format!(
-        "\nReplies right: {right}/{steps}{extra}. Goal: end of speech → answer p50 ≤ {GOAL_MS:.0} ms.\n"
+        "\nReplies right: {right}/{steps}{extra}. Goal: end of speech → answer p50 ≤ {GOAL_P50_MS:.0} ms, \
+         p90 ≤ {GOAL_P90_MS:.0} ms, every reply right.\n"
     );
+    let wrong: String = judgement
+        .steps
+        .iter()
+        .filter(|s| !s.right)
+        .map(StepVerdict::line)
+        .collect();
+    if !wrong.is_empty() {
+        md += &format!("\nWrong replies:\n\n{wrong}");
+    }
     let [transcript, _, answer] = &stages;
     let mut run = Run::begin(
         "e2e",
         "End-to-end latency",
         crate::repo::command_line("e2e", args),
     );
-    if let Some(p50) = answer.p(0.5) {
-        run.figures.push(Figure::with_goal(
-            "end of speech → answer p50",
-            p50,
-            "ms",
-            &format!("p50 ≤ {GOAL_MS:.0} ms"),
-            p50 <= GOAL_MS,
-        ));
-    }
-    for (name, value) in [
-        ("end of speech → answer p90", answer.p(0.9)),
-        ("end of speech → transcript p50", transcript.p(0.5)),
+    for (name, value, goal) in [
+        ("end of speech → answer p50", answer.p(0.5), GOAL_P50_MS),
+        ("end of speech → answer p90", answer.p(0.9), GOAL_P90_MS),
     ] {
         if let Some(v) = value {
-            run.figures.push(Figure::plain(name, v, "ms"));
+            run.figures.push(Figure::with_goal(
+                name,
+                v,
+                "ms",
+                &format!("≤ {goal:.0} ms"),
+                v <= goal,
+            ));
         }
     }
-    run.figures.push(Figure::plain(
+    if let Some(v) = transcript.p(0.5) {
+        run.figures
+            .push(Figure::plain("end of speech → transcript p50", v, "ms"));
+    }
+    run.figures.push(Figure::with_goal(
         format!("replies right (of {steps})"),
         right as f64,
         "",
+        &format!("{steps}"),
+        right == steps,
     ));
     run.report = md;
     run
@@ -346,7 +384,11 @@ mod tests {
                 exchange("what is this", 20_000, 20_900, Some(21_200)),
                 exchange("What is this?", 30_000, 30_600, None),
             ],
-            "judgement": {"steps": [{"right": true}, {"right": true}, {"right": false}], "extra": [{}], "passed": false},
+            "judgement": {"steps": [
+                {"step": 0, "say": "This is a cat.", "expect": ["O.K."], "heard": "This is a cat.", "got": "O.K.", "right": true},
+                {"step": 1, "say": "What is this?", "expect": ["This is a cat."], "heard": "What is this?", "got": "This is a cat.", "right": true},
+                {"step": 2, "say": "What is this?", "expect": ["This is a cat."], "heard": "What is this?", "got": "This is a dog.", "right": false},
+            ], "extra": [{}], "passed": false},
         });
         let report: Report = serde_json::from_value(report).unwrap();
         let judgement = report.judgement.unwrap();
@@ -360,10 +402,16 @@ mod tests {
             // The unanswered question has no answer time: 800 and 1200.
             "| end of speech → start of the spoken answer | 2 | 800 | 1200 | 1200 |",
             "Replies right: 2/3, 1 extra exchanges.",
+            "- step 2: said \"What is this?\", heard \"What is this?\", replied \"This is a dog.\" (right: This is a cat.)",
         ] {
             assert!(run.report.contains(row), "{row:?} not in:\n{}", run.report);
         }
-        let goal = run.figures[0].goal.as_ref().unwrap();
-        assert_eq!((run.figures[0].value, goal.met), (800.0, true));
+        let judged: Vec<(f64, bool)> = run
+            .figures
+            .iter()
+            .filter_map(|f| Some((f.value, f.goal.as_ref()?.met)))
+            .collect();
+        // p50 800 ms misses 450, p90 1200 misses 600, and one reply of three is wrong.
+        assert_eq!(judged, [(800.0, false), (1200.0, false), (2.0, false)]);
     }
 }
