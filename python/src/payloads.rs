@@ -183,6 +183,12 @@ impl Payload {
         Ok(self.entry()?.seq)
     }
 
+    /// When the daemon accepted the write that made it current (monotonic ns, as `time.monotonic_ns()`).
+    #[getter]
+    fn accepted_ns(&self) -> PyResult<u64> {
+        Ok(self.entry()?.written_ns)
+    }
+
     /// The priority it was written with.
     #[getter]
     fn priority(&self) -> PyResult<f64> {

@@ -130,6 +130,7 @@ def test_ctrl_c_ends_a_wait_and_an_idle_waiter_run_and_python_keeps_its_handler(
             space.trigger("never").wait(30)
         except KeyboardInterrupt:
             print(f"interrupted after {time.monotonic() - start:.1f}", flush=True)
+        print("sleeping", flush=True)
         try:
             time.sleep(30)
         except KeyboardInterrupt:
@@ -146,21 +147,15 @@ def test_ctrl_c_ends_a_wait_and_an_idle_waiter_run_and_python_keeps_its_handler(
             print(f"run interrupted after {time.monotonic() - start:.1f}", flush=True)
     """
     p = domain.python("-c", textwrap.dedent(code), stdout=subprocess.PIPE, text=True)
-    assert p.stdout.readline().strip() == "waiting"
-    time.sleep(0.3)
-    p.send_signal(signal.SIGINT)
-    line = p.stdout.readline().strip()
-    assert line.startswith("interrupted after"), line
-    assert float(line.split()[-1]) < 5
-    time.sleep(0.2)
-    p.send_signal(signal.SIGINT)
-    assert p.stdout.readline().strip() == "python still gets ctrl-c"
-    assert p.stdout.readline().strip() == "running"
-    time.sleep(0.3)
-    p.send_signal(signal.SIGINT)
-    line = p.stdout.readline().strip()
-    assert line.startswith("run interrupted after"), line
-    assert float(line.split()[-1]) < 5
+    for waiting, then in [("waiting", "interrupted after"), ("sleeping", "python still gets ctrl-c"),
+                          ("running", "run interrupted after")]:
+        assert p.stdout.readline().strip() == waiting
+        time.sleep(0.3)
+        p.send_signal(signal.SIGINT)
+        line = p.stdout.readline().strip()
+        assert line.startswith(then), line
+        if line != then:
+            assert float(line.split()[-1]) < 5, f"{line} s"
     assert p.wait(10) == 0
 
 

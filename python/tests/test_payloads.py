@@ -39,6 +39,8 @@ def test_a_rust_cameras_frame_is_read_in_place(domain):
         frame[0, 0, 0] = 1
     payload = frame.base
     assert payload.writer == "camera" and payload.header["width"] == 640
+    # Written, then accepted, on the clock Python's time.monotonic_ns() reads.
+    assert payload.header["written_ns"] <= payload.accepted_ns <= time.monotonic_ns()
     start, end, path = mapping_of(frame.ctypes.data)
     # The pixels are in a mapping of this domain's iceoryx2 data segment, which the camera's publisher created.
     assert path.startswith(f"/dev/shm/{domain.prefix}") and path.endswith(".data"), path

@@ -56,6 +56,7 @@ class Payload:
         """The payload's header (frame: width, height, frame_seq, captured_ns; features: dim, frame_seq,
         frame_captured_ns, model; audio: sample_rate, candidate, start_ns, end_ns) and the writer's tag."""
     entry_seq: int  # the entry's sequence number when it was current
+    accepted_ns: int  # when the daemon accepted the write that made it current (monotonic ns)
     priority: float
     writer: str
 

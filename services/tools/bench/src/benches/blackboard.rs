@@ -8,7 +8,9 @@
 //! `blackboardd --cpu-wake-latency-us 0`, and once more with the daemon, writer and reader on CPU 0.
 
 use std::fmt::Write;
-use std::path::Path;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -42,26 +44,78 @@ const SLOW_PAUSE_US: u64 = 33_000;
 
 /// `bbprobe bench-read`'s result.
 #[derive(Debug, Deserialize)]
-struct Latency {
-    n: u64,
-    p50_us: f64,
-    p90_us: f64,
-    p99_us: f64,
-    max_us: f64,
-    stages: Stages,
+pub(super) struct Latency {
+    pub n: u64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+    pub stages: Stages,
+}
+
+/// A latency split by the daemon's stamp on the entry (see [`report`]).
+#[derive(Debug, Deserialize)]
+pub(super) struct Stages {
+    pub to_daemon: Stage,
+    pub to_wake: Stage,
+    pub to_hand: Stage,
 }
 
 #[derive(Debug, Deserialize)]
-struct Stages {
-    to_daemon: Stage,
-    to_wake: Stage,
-    to_hand: Stage,
+pub(super) struct Stage {
+    pub p50_us: f64,
+    pub p99_us: f64,
 }
 
-#[derive(Debug, Deserialize)]
-struct Stage {
-    p50_us: f64,
-    p99_us: f64,
+/// What writes or reads in a latency run: `bbprobe`, or another program that takes its `bench-write` and
+/// `bench-read` options and prints the same JSON (the Python package's probe, in `bench python`).
+pub(super) enum Probe {
+    /// `bbprobe`.
+    Rust,
+    /// `program args…` before bbprobe's options, with `env` added.
+    Other {
+        program: PathBuf,
+        args: Vec<String>,
+        env: Vec<(String, String)>,
+    },
+}
+
+impl Probe {
+    fn command(&self, td: &TestDomain) -> Command {
+        match self {
+            Probe::Rust => td.command("bbprobe"),
+            Probe::Other { program, args, env } => {
+                let mut c = Command::new(program);
+                c.args(args)
+                    .envs(env.iter().map(|(k, v)| (k, v)))
+                    .env(shared::domain::DOMAIN_ENV, td.name())
+                    .stdin(Stdio::null());
+                c
+            }
+        }
+    }
+
+    fn name(&self) -> String {
+        match self {
+            Probe::Rust => "bbprobe".to_owned(),
+            Probe::Other { program, args, .. } => {
+                format!("{} {}", program.display(), args.join(" "))
+            }
+        }
+    }
+}
+
+/// Readers of a run, killed if it ends early.
+struct Readers(Vec<(Child, BufReader<ChildStdout>)>);
+
+impl Drop for Readers {
+    fn drop(&mut self) {
+        for (child, _) in &mut self.0 {
+            // Ok without a signal for a child already waited for.
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
 }
 
 /// `bbprobe wake-floor`'s result.
@@ -156,7 +210,7 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
 }
 
 /// Starts the daemon with `args`, its log in `log`.
-fn start_daemon(td: &TestDomain, args: &[&str], log: &Path) -> anyhow::Result<Proc> {
+pub(super) fn start_daemon(td: &TestDomain, args: &[&str], log: &Path) -> anyhow::Result<Proc> {
     let mut daemon = td.spawn_logged("blackboardd", args, log);
     // The probes wait for the daemon themselves; this only catches one that cannot start at all.
     std::thread::sleep(Duration::from_millis(200));
@@ -167,7 +221,7 @@ fn start_daemon(td: &TestDomain, args: &[&str], log: &Path) -> anyhow::Result<Pr
     Ok(daemon)
 }
 
-fn stop(mut daemon: Proc) {
+pub(super) fn stop(mut daemon: Proc) {
     daemon.terminate(Duration::from_secs(10));
 }
 
@@ -212,45 +266,96 @@ fn set(td: &TestDomain, a: &Args) -> anyhow::Result<Set> {
     })
 }
 
-/// `count` writes of `kind`, one every `pause_us`: a reader started first, the writer once it listens.
+/// `count` writes of `kind`, one every `pause_us`, between two `bbprobe`s.
 fn latency(td: &TestDomain, kind: &str, count: u64, pause_us: u64) -> anyhow::Result<Latency> {
     let key = format!("bench-{kind}-{pause_us}");
+    let mut got = write_and_read(
+        td,
+        &Probe::Rust,
+        &[],
+        &[&Probe::Rust],
+        kind,
+        &key,
+        count,
+        pause_us,
+    )?;
+    got.pop().context("no reader")
+}
+
+/// `count` writes of `kind` to `key`, one every `pause_us`, by `writer` (with `writer_args` added), each awaited by
+/// every one of `readers`: the readers started first, the writer once they all listen. Their results, in order.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn write_and_read(
+    td: &TestDomain,
+    writer: &Probe,
+    writer_args: &[&str],
+    readers: &[&Probe],
+    kind: &str,
+    key: &str,
+    count: u64,
+    pause_us: u64,
+) -> anyhow::Result<Vec<Latency>> {
     let (n, p) = (count.to_string(), pause_us.to_string());
-    eprintln!("[bench] {kind}: {count} writes, one every {pause_us} µs…");
-    let mut reader = td.spawn_piped(
-        "bbprobe",
-        &["bench-read", "--kind", kind, "--key", &key, "--count", &n],
-    );
-    // Its first line says it listens.
-    reader
-        .read_line()
-        .with_context(|| format!("bbprobe bench-read ({kind}) ended before it listened"))?;
-    let writer = td.run(
-        "bbprobe",
-        &[
+    eprintln!("[bench] {kind} → {key}: {count} writes, one every {pause_us} µs…");
+    let mut running = Readers(Vec::new());
+    for reader in readers {
+        let mut child = reader
+            .command(td)
+            .args(["bench-read", "--kind", kind, "--key", key, "--count", &n])
+            .stdout(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("cannot start {}", reader.name()))?;
+        let out = BufReader::new(child.stdout.take().context("no stdout")?);
+        running.0.push((child, out));
+    }
+    // Each reader's first line says it listens.
+    for ((_, out), reader) in running.0.iter_mut().zip(readers) {
+        let mut line = String::new();
+        anyhow::ensure!(
+            out.read_line(&mut line)? > 0,
+            "{} bench-read ({kind}) ended before it listened",
+            reader.name()
+        );
+    }
+    let written = writer
+        .command(td)
+        .args([
             "bench-write",
             "--kind",
             kind,
             "--key",
-            &key,
+            key,
             "--count",
             &n,
             "--pause-us",
             &p,
-        ],
-    );
+        ])
+        .args(writer_args)
+        .stderr(Stdio::inherit())
+        .output()
+        .with_context(|| format!("cannot start {}", writer.name()))?;
     anyhow::ensure!(
-        writer.code == Some(0),
-        "bbprobe bench-write ({kind}) failed: {}",
-        writer.stderr
+        written.status.success(),
+        "{} bench-write ({kind}) failed: {}",
+        writer.name(),
+        String::from_utf8_lossy(&written.stdout)
     );
-    // The reader gives up by itself after 120 s (its --max-seconds).
-    let (code, rest) = reader.finish(Duration::from_secs(150));
-    anyhow::ensure!(
-        code == Some(0),
-        "bbprobe bench-read ({kind}) failed (exit {code:?})"
-    );
-    last_json(&rest).with_context(|| format!("bbprobe bench-read ({kind})"))
+    // Each reader gives up by itself after 120 s (its --max-seconds).
+    let mut results = Vec::new();
+    for ((child, out), reader) in running.0.iter_mut().zip(readers) {
+        let mut rest = String::new();
+        out.read_to_string(&mut rest)?;
+        let status = child.wait()?;
+        anyhow::ensure!(
+            status.success(),
+            "{} bench-read ({kind}) failed ({status})",
+            reader.name()
+        );
+        results.push(
+            last_json(&rest).with_context(|| format!("{} bench-read ({kind})", reader.name()))?,
+        );
+    }
+    Ok(results)
 }
 
 /// Runs `bbprobe ARGS` to the end and reads its last line.

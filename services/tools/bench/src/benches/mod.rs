@@ -6,6 +6,7 @@ pub mod blackboard;
 pub mod e2e;
 pub mod memory;
 pub mod perception;
+pub mod python;
 pub mod speech;
 mod speech_real;
 mod system;
@@ -38,6 +39,10 @@ const ALL: &[Bench] = &[
     Bench {
         name: "perception",
         run: perception::run,
+    },
+    Bench {
+        name: "python",
+        run: python::run,
     },
     Bench {
         name: "speech",
