@@ -217,9 +217,9 @@ fn p50_ratio(rows: &[Row], kind: &str, writer: &str, reader: &str) -> f64 {
     ratio(p50(writer, reader), p50("Rust", "Rust"))
 }
 
-/// The Python reader's frame read (woken → in hand) at the largest size over the smallest.
-fn flatness(sweep: &[Size]) -> f64 {
-    let read = |s: Option<&Size>| s.map(|s| s.python.stages.to_hand.p50_us);
+/// A reader's frame read (woken → in hand) at the largest size over the smallest.
+fn flatness(sweep: &[Size], reader: fn(&Size) -> &Latency) -> f64 {
+    let read = |s: Option<&Size>| s.map(|s| reader(s).stages.to_hand.p50_us);
     ratio(read(sweep.last()), read(sweep.first()))
 }
 
@@ -250,7 +250,7 @@ fn figures(rows: &[Row], sweep: &[Size]) -> Vec<Figure> {
         ));
     }
     if let (Some(first), Some(last)) = (sweep.first(), sweep.last()) {
-        let flat = flatness(sweep);
+        let flat = flatness(sweep, |s| &s.python);
         figures.push(Figure::with_goal(
             format!(
                 "Python frame read p50, {} / {}",
@@ -333,10 +333,12 @@ fn report(a: &Args, rows: &[Row], sweep: &[Size]) -> String {
     }
     let _ = writeln!(
         md,
-        "\nThe Python read at the largest size is {:.2}× the one at the smallest (goal ≤ {FLAT_GOAL}): the array \
-         is a view of the sample, never a copy. The totals hardly move either: the publish stamp is taken after the \
-         writer's copy.",
-        flatness(sweep)
+        "\nThe Python read at the largest size is {:.2}× the one at the smallest (goal ≤ {FLAT_GOAL}), the Rust \
+         read {:.2}×: the array is a view of\nthe sample, never a copy (copying 24.9 MB would take milliseconds). \
+         What growth there is both readers share: the writer has just\ncopied the frame through the caches they \
+         wake into. The totals hardly move either: the publish stamp is taken after that copy.",
+        flatness(sweep, |s| &s.python),
+        flatness(sweep, |s| &s.rust)
     );
     md
 }
