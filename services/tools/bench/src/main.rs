@@ -64,7 +64,10 @@ fn run(args: &[String]) -> anyhow::Result<()> {
             Ok(())
         }
         "table" => write_table(),
-        "record" => record_cmd::record(rest).and_then(|run| keep(&run)),
+        // With --benchmark it keeps a run measured elsewhere; without, `record` is the recording benchmark.
+        "record" if rest.iter().any(|a| a.starts_with("--benchmark")) => {
+            record_cmd::record(rest).and_then(|run| keep(&run))
+        }
         "record-stress" => stress::record(rest),
         "all" => {
             let (record, rest) = without_no_record(rest);

@@ -7,6 +7,7 @@ pub mod e2e;
 pub mod memory;
 pub mod perception;
 pub mod python;
+pub mod record;
 pub mod speech;
 mod speech_real;
 mod system;
@@ -43,6 +44,10 @@ const ALL: &[Bench] = &[
     Bench {
         name: "python",
         run: python::run,
+    },
+    Bench {
+        name: "record",
+        run: record::run,
     },
     Bench {
         name: "speech",

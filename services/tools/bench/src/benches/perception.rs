@@ -317,7 +317,7 @@ fn read(path: &Path) -> String {
 }
 
 /// The line without its terminal colour codes (ESC [ … m).
-fn strip_ansi(line: &str) -> String {
+pub(super) fn strip_ansi(line: &str) -> String {
     let mut out = String::new();
     let mut chars = line.chars();
     while let Some(c) = chars.next() {

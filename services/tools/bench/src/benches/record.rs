@@ -1,0 +1,458 @@
+//! What recording the blackboard costs (`bb record`, issue 22). `scripts/bench record` runs two parts:
+//!
+//! - **Load**: a daemon, N synthetic cameras (`camera --source synthetic`, each on a key of its own, 30 fps) and
+//!   the normal small traffic beside them — features at 30 Hz (`bbprobe bench-write`), a counter at 10 Hz
+//!   (`bbprobe writer`), the face (`lips`) — read by two `stress subscribe` processes that time every frame from
+//!   its writer's stamp to the frame in hand. Measured twice in the same run: without a recorder, and with
+//!   `bb record` recording every key. It shows whether the recorder keeps up (0 missed entries), its CPU, and
+//!   whether it slows the other readers (write→trigger p50 with it ≤ 1.1× without).
+//! - **Compression**: one camera on a folder of real photos (`$CACHE/images/skimage`, 640×480, 30 fps), recorded
+//!   raw, with LZ4 and with Zstandard: MB per minute and the recorder's CPU, which decide the default. The
+//!   synthetic pattern compresses far better than anything a camera sees, so it does not decide it.
+//!
+//! CPU % is of one core over the measured window (`/proc/PID/stat`); the load average is recorded beside it.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Parser;
+use harness::children::cpu_seconds;
+use shared::clock;
+
+use super::system::{self, System};
+use crate::record::{Figure, Run};
+
+/// The recorder's cost under load and the file size per minute.
+#[derive(Parser, Debug)]
+#[command(name = "bench record")]
+struct Options {
+    /// Seconds measured under load, per case (with and without the recorder).
+    #[arg(long, default_value_t = 60.0, value_parser = at_least_3)]
+    seconds: f64,
+    /// Synthetic cameras.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=16))]
+    cameras: u32,
+    /// Their frame size.
+    #[arg(long, default_value = "640x480")]
+    size: String,
+    /// The recorder's compression under load: none, lz4 or zstd (bb record's default: zstd).
+    #[arg(long, default_value = "zstd")]
+    compression: String,
+    /// Seconds of real photos recorded per compression.
+    #[arg(long, default_value_t = 20.0, value_parser = at_least_3)]
+    photo_seconds: f64,
+}
+
+fn at_least_3(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 3.0 => Ok(x),
+        _ => Err(format!("{s:?}: at least 3 seconds")),
+    }
+}
+
+/// Seconds the writers and readers run before the window opens.
+const WARMUP_S: f64 = 3.0;
+/// The frame rate of every camera.
+const FPS: f64 = 30.0;
+
+/// The recorder's own summary (`bb record --json`) and its CPU over the window.
+#[derive(Debug)]
+struct Recorder {
+    entries: u64,
+    missed: u64,
+    /// The messages as written, before compression.
+    message_bytes: u64,
+    file_bytes: u64,
+    /// Seconds it recorded.
+    recorded_s: f64,
+    /// Its log's lines that say what it missed, and why.
+    misses: Vec<String>,
+    cpu_s: f64,
+    secs: f64,
+}
+
+impl Recorder {
+    fn cpu_percent(&self) -> f64 {
+        100.0 * self.cpu_s / self.secs
+    }
+
+    fn mb_per_minute(&self) -> f64 {
+        self.file_bytes as f64 / 1e6 * 60.0 / self.recorded_s
+    }
+
+    fn raw_mb_per_minute(&self) -> f64 {
+        self.message_bytes as f64 / 1e6 * 60.0 / self.recorded_s
+    }
+}
+
+/// One case under load.
+struct Load {
+    p50_us: f64,
+    p99_us: f64,
+    frames: u64,
+    dropped: u64,
+    recorder: Option<Recorder>,
+}
+
+/// Runs the benchmark.
+pub fn run(args: &[String]) -> anyhow::Result<Run> {
+    let opts = Options::try_parse_from(super::argv("bench record", args))?;
+    anyhow::ensure!(
+        ["none", "lz4", "zstd"].contains(&opts.compression.as_str()),
+        "--compression takes none, lz4 or zstd, not {:?}",
+        opts.compression
+    );
+    let photos = shared::paths::cache_dir().join("images").join("skimage");
+    anyhow::ensure!(
+        photos.is_dir(),
+        "{} is missing: run scripts/fetch-models",
+        photos.display()
+    );
+    system::build_release(&["blackboardd", "camera", "lips", "bb", "bbprobe", "stress"])?;
+    let work = tempfile::tempdir().context("cannot make a folder for the logs and recordings")?;
+    let load_start = crate::repo::load_average();
+    let without = load(&opts, false, work.path())?;
+    let with = load(&opts, true, work.path())?;
+    let mut photo_cases = Vec::new();
+    for compression in ["none", "lz4", "zstd"] {
+        photo_cases.push((
+            compression,
+            photos_recorded(&opts, &photos, compression, work.path())?,
+        ));
+    }
+    let load_end = crate::repo::load_average();
+    Ok(summarise(
+        &opts,
+        args,
+        (&without, &with),
+        &photo_cases,
+        (&load_start, &load_end),
+    ))
+}
+
+/// The load with or without a recorder.
+fn load(opts: &Options, recording: bool, work: &Path) -> anyhow::Result<Load> {
+    let label = if recording { "with" } else { "without" };
+    let mut system = System::new("record", &work.join(format!("logs-{label}")))?;
+    system.start("daemon", "blackboardd", &[])?;
+    let keys: Vec<String> = (0..opts.cameras).map(|i| format!("stress/{i}")).collect();
+    let fps = FPS.to_string();
+    for (i, key) in keys.iter().enumerate() {
+        system.start(
+            &format!("camera {i}"),
+            "camera",
+            &[
+                "--source",
+                "synthetic",
+                "--key",
+                key,
+                "--size",
+                &opts.size,
+                "--fps",
+                &fps,
+            ],
+        )?;
+    }
+    let total = opts.seconds + WARMUP_S + 10.0;
+    let count = ((total * FPS) as u64).to_string();
+    let pause = ((1e6 / FPS) as u64).to_string();
+    let features = ["bench-write", "--kind", "features", "--key", "features"];
+    let features = [&features[..], &["--count", &count, "--pause-us", &pause]].concat();
+    system.start("features", "bbprobe", &features)?;
+    let duration = total.to_string();
+    let counter = ["writer", "--key", "probe/count", "--interval-ms", "100"];
+    system.start(
+        "counter",
+        "bbprobe",
+        &[&counter[..], &["--duration", &duration]].concat(),
+    )?;
+    system.start("lips", "lips", &[])?;
+    // Every key is in the table before the recorder starts, so it records each from its first look.
+    std::thread::sleep(Duration::from_secs(1));
+    let t0 = clock::now_ns() + (WARMUP_S * 1e9) as u64;
+    let t1 = t0 + (opts.seconds * 1e9) as u64;
+    let recorder: Option<usize> = if recording {
+        let file = work.join("load.mcap").display().to_string();
+        // It stops by itself a little after the window and prints its summary.
+        let secs = (WARMUP_S + opts.seconds + 1.0).to_string();
+        let args = ["record", "-o", &file, "--json", "--duration", &secs];
+        let args = [&args[..], &["--compression", &opts.compression]].concat();
+        Some(system.start("recorder", "bb", &args)?)
+    } else {
+        None
+    };
+    let (start, end) = (t0.to_string(), t1.to_string());
+    let joined = keys.join(",");
+    let subscribe = [
+        "subscribe",
+        "--keys",
+        &joined,
+        "--kind",
+        "frame",
+        "--start-ns",
+        &start,
+        "--end-ns",
+        &end,
+    ];
+    let subscribers = [
+        system.start("subscriber 0", "stress", &subscribe)?,
+        system.start("subscriber 1", "stress", &subscribe)?,
+    ];
+    eprintln!(
+        "[bench] {} cameras, {label} the recorder: {} s…",
+        opts.cameras, opts.seconds
+    );
+    let recorder_cpu = recorder.map(|r| cpu_over(&system, r, t0, t1));
+    let mut children = subscribers.to_vec();
+    children.extend(recorder);
+    let reports = reports(&mut system, &children, t1)?;
+    let recorder = match (recorder_cpu, reports.get(subscribers.len())) {
+        (Some(cpu), Some(summary)) => {
+            let log = system.procs.children()[children[subscribers.len()]].log_tail();
+            Some(Recorder::of(summary, &log, cpu, opts.seconds)?)
+        }
+        _ => None,
+    };
+    let mut hist = Vec::new();
+    let (mut frames, mut dropped) = (0, 0);
+    for report in reports.iter().take(subscribers.len()) {
+        frames += report["frames"].as_u64().unwrap_or(0);
+        for p in report["publishers"].as_object().into_iter().flatten() {
+            let (first, last, seen) = (&p.1["first"], &p.1["last"], &p.1["seen"]);
+            let span = (last.as_u64().unwrap_or(0) + 1).saturating_sub(first.as_u64().unwrap_or(0));
+            dropped += span.saturating_sub(seen.as_u64().unwrap_or(0));
+        }
+        for pair in report["hist"].as_array().into_iter().flatten() {
+            hist.push((pair[0].as_u64().unwrap_or(0), pair[1].as_u64().unwrap_or(0)));
+        }
+    }
+    Ok(Load {
+        p50_us: quantile(&mut hist, 0.5) / 1e3,
+        p99_us: quantile(&mut hist, 0.99) / 1e3,
+        frames,
+        dropped,
+        recorder,
+    })
+}
+
+/// CPU seconds child `child` uses in the window `t0..t1` (monotonic ns), waited for here.
+fn cpu_over(system: &System, child: usize, t0: u64, t1: u64) -> f64 {
+    let pid = system.procs.children()[child].pid();
+    let wait_until =
+        |ns: u64| std::thread::sleep(Duration::from_nanos(ns.saturating_sub(clock::now_ns())));
+    wait_until(t0);
+    let c0 = cpu_seconds(pid);
+    wait_until(t1);
+    cpu_seconds(pid) - c0
+}
+
+/// The JSON report each of `children` prints at its end (not a readiness line), in their order, within 30 s of
+/// the monotonic time `end_ns`.
+fn reports(
+    system: &mut System,
+    children: &[usize],
+    end_ns: u64,
+) -> anyhow::Result<Vec<serde_json::Value>> {
+    let deadline = Instant::now()
+        + Duration::from_nanos(end_ns.saturating_sub(clock::now_ns()))
+        + Duration::from_secs(30);
+    let is_report = |line: &str| {
+        serde_json::from_str::<serde_json::Value>(line).is_ok_and(|v| v.get("ready").is_none())
+    };
+    let lines = system
+        .procs
+        .one_line_each(children, deadline, "its report", is_report)?;
+    Ok(lines
+        .iter()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+impl Recorder {
+    /// The recorder's own summary and its CPU seconds over `secs`.
+    fn of(summary: &serde_json::Value, log: &str, cpu_s: f64, secs: f64) -> anyhow::Result<Self> {
+        let number = |k: &str| {
+            summary[k]
+                .as_u64()
+                .with_context(|| format!("the recorder's summary has no {k}: {summary}"))
+        };
+        Ok(Self {
+            entries: number("entries")?,
+            missed: number("missed")?,
+            message_bytes: number("message_bytes")?,
+            file_bytes: number("file_bytes")?,
+            recorded_s: summary["seconds"]
+                .as_f64()
+                .with_context(|| format!("the recorder's summary has no seconds: {summary}"))?,
+            misses: log
+                .lines()
+                .filter(|l| l.contains("missed "))
+                .map(super::perception::strip_ansi)
+                .collect(),
+            cpu_s,
+            secs,
+        })
+    }
+}
+
+/// The `q` quantile of a histogram given as (value, count) pairs; NaN when it is empty.
+fn quantile(hist: &mut [(u64, u64)], q: f64) -> f64 {
+    hist.sort_unstable();
+    let total: u64 = hist.iter().map(|p| p.1).sum();
+    let rank = (q * total as f64).ceil().max(1.0) as u64;
+    let mut seen = 0;
+    for &(value, count) in hist.iter() {
+        seen += count;
+        if seen >= rank {
+            return value as f64;
+        }
+    }
+    f64::NAN
+}
+
+/// One camera on the photos, recorded with `compression` for `--photo-seconds`.
+fn photos_recorded(
+    opts: &Options,
+    photos: &Path,
+    compression: &str,
+    work: &Path,
+) -> anyhow::Result<Recorder> {
+    let mut system = System::new("recphoto", &work.join(format!("logs-{compression}")))?;
+    system.start("daemon", "blackboardd", &[])?;
+    let source = format!("folder:{}", photos.display());
+    let fps = FPS.to_string();
+    let camera = ["--source", &source, "--hold", "0.5", "--fps", &fps];
+    system.start("camera", "camera", &camera)?;
+    std::thread::sleep(Duration::from_secs(1));
+    let file = work.join(format!("photos-{compression}.mcap"));
+    let file = file.display().to_string();
+    let secs = (opts.photo_seconds + 1.0).to_string();
+    let args = [
+        "record",
+        "camera",
+        "-o",
+        &file,
+        "--json",
+        "--duration",
+        &secs,
+    ];
+    let r = system.start(
+        "recorder",
+        "bb",
+        &[&args[..], &["--compression", compression]].concat(),
+    )?;
+    eprintln!("[bench] photos, {compression}: {} s…", opts.photo_seconds);
+    let t0 = clock::now_ns() + 500_000_000;
+    let t1 = t0 + (opts.photo_seconds * 1e9) as u64;
+    let cpu_s = cpu_over(&system, r, t0, t1);
+    let summary = reports(&mut system, &[r], t1);
+    let _ = std::fs::remove_file(&file);
+    let summary = summary?;
+    let summary = summary.first().context("the recorder printed no summary")?;
+    let log = system.procs.children()[r].log_tail();
+    Recorder::of(summary, &log, cpu_s, opts.photo_seconds)
+}
+
+/// The tables, the notes and the headline figures.
+fn summarise(
+    opts: &Options,
+    args: &[String],
+    (without, with): (&Load, &Load),
+    photos: &[(&str, Recorder)],
+    (load_start, load_end): (&str, &str),
+) -> Run {
+    let mut md = format!(
+        "Load: daemon + {} synthetic cameras ({}, {FPS} fps, each its own key) + features at {FPS} Hz + a counter \
+         at 10 Hz + lips, read by 2 `stress subscribe` processes (every frame, writer's stamp → frame in hand); \
+         {} s per case after {WARMUP_S} s of warm-up; the recorder records every key, compression {}. *Messages MB/min*: what was recorded before compression \
+         (the raw size); the synthetic pattern compresses far better than camera images (below).\n\n",
+        opts.cameras, opts.size, opts.seconds, opts.compression
+    );
+    md += "| case | frames read | frames dropped | write→in hand p50 µs | p99 µs | recorded | missed | recorder CPU % \
+           | messages MB/min | file MB/min |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+    for (label, l) in [
+        ("without the recorder", without),
+        ("with the recorder", with),
+    ] {
+        let rec = l.recorder.as_ref().map_or_else(
+            || "- | - | - | - | -".to_owned(),
+            |r| {
+                format!(
+                    "{} | {} | {:.0} | {:.0} | {:.0}",
+                    r.entries,
+                    r.missed,
+                    r.cpu_percent(),
+                    r.raw_mb_per_minute(),
+                    r.mb_per_minute()
+                )
+            },
+        );
+        md += &format!(
+            "| {label} | {} | {} | {:.0} | {:.0} | {rec} |\n",
+            l.frames, l.dropped, l.p50_us, l.p99_us
+        );
+    }
+    let ratio = with.p50_us / without.p50_us;
+    md += &format!(
+        "\nCompression: one camera on the photos of `$CACHE/images/skimage` (640×480, {FPS} fps, each photo held \
+         0.5 s), {} s per compression.\n\n| compression | recorded | missed | recorder CPU % | file MB/min |\n\
+         |---|---:|---:|---:|---:|\n",
+        opts.photo_seconds
+    );
+    for (c, r) in photos {
+        md += &format!(
+            "| {c} | {} | {} | {:.0} | {:.0} |\n",
+            r.entries,
+            r.missed,
+            r.cpu_percent(),
+            r.mb_per_minute()
+        );
+    }
+    let misses = [with].into_iter().filter_map(|l| l.recorder.as_ref());
+    for r in misses.chain(photos.iter().map(|(_, r)| r)) {
+        if !r.misses.is_empty() {
+            md += &format!(
+                "\nWhat the recorder missed:\n\n```\n{}\n```\n",
+                r.misses.join("\n")
+            );
+        }
+    }
+    md += &format!("\nLoad average (1, 5, 15 min) at start {load_start}, at end {load_end}.\n");
+    let mut run = Run::begin(
+        "record",
+        "Recording the blackboard (bb record)",
+        crate::repo::command_line("record", args),
+    );
+    let met = ratio <= 1.1;
+    let slowdown = "readers' p50 with / without the recorder";
+    run.figures
+        .push(Figure::with_goal(slowdown, ratio, "×", "≤ 1.1", met));
+    if let Some(r) = &with.recorder {
+        let missed = r.missed as f64;
+        let goal = Figure::with_goal("missed entries under load", missed, "", "0", missed == 0.0);
+        let cpu = Figure::plain("recorder CPU under load", r.cpu_percent(), "% of a core");
+        run.figures.extend([goal, cpu]);
+    }
+    let sizes = photos
+        .iter()
+        .map(|(c, r)| (format!("photos, {c}"), r.mb_per_minute()));
+    run.figures
+        .extend(sizes.map(|(name, mb)| Figure::plain(name, mb, "MB/min")));
+    run.report = md;
+    run
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_of_a_histogram_of_pairs() {
+        let mut h = vec![(30, 1), (10, 2), (20, 1)];
+        assert_eq!(quantile(&mut h, 0.5), 10.0);
+        assert_eq!(quantile(&mut h, 0.75), 20.0);
+        assert_eq!(quantile(&mut h, 1.0), 30.0);
+        assert!(quantile(&mut [], 0.5).is_nan());
+    }
+}
