@@ -232,7 +232,7 @@ pub enum Compression {
     None,
     /// LZ4: fast, modest.
     Lz4,
-    /// Zstandard at its fastest level.
+    /// Zstandard at its default level (3): the default, chosen by `scripts/bench record` on real photos.
     Zstd,
 }
 
