@@ -77,6 +77,15 @@ fn name(s: &str) -> Result<ServiceName> {
     ServiceName::new(s).map_err(ipc(format!("make a service name of {s:?}")))
 }
 
+/// Whether the daemon's table exists, asked without a node, so asking makes no file: a client waits on this
+/// before it makes its node.
+pub(crate) fn table_exists(cfg: &Config) -> bool {
+    name("whatisthis/table")
+        .ok()
+        .and_then(|n| ipc::Service::does_exist(&n, cfg, MessagingPattern::Blackboard).ok())
+        .unwrap_or(false)
+}
+
 /// Opens the daemon's table (clients, and a restarted daemon).
 pub(crate) fn open_table(
     node: &Node<ipc::Service>,

@@ -120,8 +120,23 @@ impl SpaceBuilder {
         let cfg = services::config(&domain)?;
         // Before any iceoryx2 call: a file another user planted under our names is refused here, never opened.
         crate::files::prepare_client(&domain)?;
-        // Made before the node so that it is dropped after it on every way out: a client that gives up waiting
-        // for the daemon is the domain's last process too, and its node left files that only the last one removes.
+        // Until the table is there, the client waits without a node: one that gives up has then made nothing in
+        // /dev/shm (its node would have left the domain's node counter behind), and removes nothing either, as
+        // the last process of a domain does, while a daemon starting meanwhile may be making its files.
+        let start = Instant::now();
+        let wait = self.wait_for_daemon;
+        let no_node_yet = |pause| {
+            std::thread::sleep(pause);
+            if signals::termination_requested() {
+                Err(Error::Interrupted)
+            } else {
+                Ok(())
+            }
+        };
+        let table_there = || services::table_exists(&cfg).then_some(());
+        poll_daemon(&domain, start, wait, table_there, no_node_yet)?;
+        // Made before the node so that it is dropped after it on every way out: a client that fails now is still
+        // the domain's last process when the daemon is gone again.
         let leftovers = services::DomainLeftovers::new(&domain);
         let node = services::node(&cfg, &sanitize(&self.name), "client")?;
         // A client may be the domain's first process: what its node made, some of it writable by every user,
@@ -129,7 +144,8 @@ impl SpaceBuilder {
         if let Err(e) = crate::files::restrict_shm(&domain) {
             tracing::warn!("{e}");
         }
-        let table = wait_for_table(&node, &domain, self.wait_for_daemon)?;
+        let open = || services::open_table(&node).ok();
+        let table = poll_daemon(&domain, start, wait, open, |d| signals::sleep(&node, d))?;
         let (reader, handles) = services::slot_handles(&table, "create the table reader", "open")?;
         let exchange = services::Exchange::open(&node)?;
         let client = exchange
@@ -182,15 +198,18 @@ fn sanitize(name: &str) -> String {
     }
 }
 
-fn wait_for_table(
-    node: &Node<ipc::Service>,
+/// Asks `ready` every 20 ms, sleeping with `sleep` between, until it gives a value or `wait` has passed since
+/// `start`.
+fn poll_daemon<T>(
     domain: &Domain,
+    start: Instant,
     wait: Option<Duration>,
-) -> Result<iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, SlotIndex>> {
-    let start = Instant::now();
+    mut ready: impl FnMut() -> Option<T>,
+    mut sleep: impl FnMut(Duration) -> Result<()>,
+) -> Result<T> {
     let mut told = false;
     loop {
-        if let Ok(t) = services::open_table(node) {
+        if let Some(t) = ready() {
             return Ok(t);
         }
         let waited = start.elapsed();
@@ -204,7 +223,7 @@ fn wait_for_table(
             tracing::info!("waiting for the blackboard daemon of domain {domain}…");
             told = true;
         }
-        signals::sleep(node, Duration::from_millis(20))?;
+        sleep(Duration::from_millis(20))?;
     }
 }
 
