@@ -17,7 +17,7 @@ use pyo3::types::PyDict;
 use shared::payload::{
     Audio, AudioHeader, FeatureHeader, Features, Frame, FrameHeader, PayloadType,
 };
-use shared::{clock, keys};
+use shared::{clock, keys, ValueKind};
 
 use crate::errors::{bad, OrPy};
 use crate::held::{Held, OnThread, Returns};
@@ -38,6 +38,19 @@ pub struct Ports {
     audio_out: Writers<Audio>,
     /// Samples whose last array went on another thread, released here before each read.
     returns: Arc<Returns>,
+}
+
+impl Ports {
+    /// Opens the reader of `key` now when the key is declared as a payload kind, so that it receives the writes
+    /// that follow (see `PySpace::trigger`).
+    pub fn subscribe(&mut self, space: &Space, key: &str) -> PyResult<()> {
+        match keys::spec(key).map(|s| s.kind) {
+            Some(ValueKind::Frame) => reader(&mut self.frames_in, space, key).map(drop),
+            Some(ValueKind::Features) => reader(&mut self.features_in, space, key).map(drop),
+            Some(ValueKind::Audio) => reader(&mut self.audio_in, space, key).map(drop),
+            _ => Ok(()),
+        }
+    }
 }
 
 impl Drop for Ports {

@@ -375,9 +375,14 @@ impl PySpace {
             .collect()
     }
 
-    /// A trigger that wakes on every accepted write of `key`.
-    fn trigger(&self, key: &str) -> PyResult<PyTrigger> {
-        Ok(PyTrigger::new(self.space().trigger(key).or_py()?))
+    /// A trigger that wakes on every accepted write of `key`. For a declared frame, features or audio key it
+    /// also subscribes to the key's payloads, so the `read_*` after a wake finds the sample that woke it.
+    fn trigger(&mut self, key: &str) -> PyResult<PyTrigger> {
+        let trigger = self.space().trigger(key).or_py()?;
+        // A reader subscribed only after a write never receives that write's sample (the writer hands its
+        // history to new readers only when it next publishes), so a first read after the wake would be empty.
+        self.ports.subscribe(self.space.get(), key)?;
+        Ok(PyTrigger::new(trigger))
     }
 
     /// A waiter on triggers and timers of this space (`add_trigger`, `add_timer`, then `run`).

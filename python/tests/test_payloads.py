@@ -122,3 +122,22 @@ def test_python_features_name_an_object_for_the_rust_controller(domain):
         assert domain.stop(controller) == 0
     finally:
         shutil.rmtree(memory, ignore_errors=True)
+
+
+def test_the_sample_that_woke_a_trigger_is_read_on_the_first_read(domain):
+    # A one-off write (an utterance) by another process after the reader's trigger was made, and no write after
+    # it: the first read_audio must see it.
+    domain.start_daemon()
+    space = domain.space()
+    woken = space.trigger("audio")
+    writer = domain.python(
+        "-c",
+        "import sys, numpy, whatisthis; "
+        f"s = whatisthis.Space('once', domain={domain.name!r}, wait=10); "
+        "sys.exit(0 if s.write_audio(numpy.arange(1600, dtype=numpy.int16)) else 3)",
+    )
+    assert woken.wait(10) >= 1, "no write of audio woke the trigger"
+    audio = space.read_audio()
+    assert audio is not None, "the utterance that woke the trigger was not there to read"
+    assert list(audio[:3]) == [0, 1, 2] and len(audio) == 1600
+    assert writer.wait(10) == 0
