@@ -10,11 +10,11 @@
 //! - With `whiten` set the threshold is calibrated out of sample, leaving one name out at a time (the
 //!   whitening, where the memory whitens, fitted without it; its keys asked against the others'), since keys
 //!   compared in a transform fitted on themselves look more different from each other than a new object looks
-//!   from them. That threshold is then lowered so that at most a share β (`false_reject`) of new views of
-//!   taught objects is expected to be refused: estimated from the left-out names' own keys where names have
-//!   several, and otherwise, in the worst case of features that tell nothing apart, from the left-out names'
-//!   best similarities; with fewer than 1/β names, from the lowest of them where the keys of different names
-//!   point the same way, and not at all where they are far apart (see [`known_refusal_bound`]).
+//!   from them. That threshold is then lowered so that few new views of taught objects are refused: never
+//!   above the lowest best similarity a left-out name reaches against the others (in the worst case of
+//!   features that tell nothing apart, a new view of a taught object is that alike), and, where names have
+//!   several keys, never above the β-quantile (`false_reject`) of their own keys' similarities to each other;
+//!   with fewer than 1/β names whose keys are far apart, the α rule alone (see [`known_refusal_bound`]).
 //!
 //! It only reads the stored keys and what the memory derived from them; it never changes the memory.
 
@@ -154,7 +154,14 @@ fn leave_one_out_threshold(
     // For a left-out name with several keys, each key's best similarity to its other keys, both unseen by the
     // whitening: what a new view of a taught object reaches against its own name.
     let mut known_best = Vec::new();
-    for left_out in spread(&all_names, CALIBRATION_NAMES) {
+    // Unwhitened, leaving a name out costs one pass over the keys, so every name is left out: the lowest of
+    // their best similarities bounds the threshold, and more names make it the true lowest.
+    let calibration_names = if shrinkage.is_some() {
+        CALIBRATION_NAMES
+    } else {
+        names
+    };
+    for left_out in spread(&all_names, calibration_names) {
         let (asked, stored): (Vec<usize>, Vec<usize>) =
             (0..set.len()).partition(|&j| labels[j] as usize == left_out);
         // The memory's own choice for the other names' keys; without whitening they are compared as they are.
@@ -202,21 +209,23 @@ fn leave_one_out_threshold(
     Some(bound.map_or(unknown_rule, |b| unknown_rule.min(b)))
 }
 
-/// The highest threshold at which at most a share β of new views of taught objects is expected to be refused.
+/// The highest threshold at which few new views of taught objects are expected to be refused.
 ///
-/// - Where names have several keys, each such key is a new view of a taught object as seen from the others:
-///   its similarity to the nearest other key of its own name (`known_best`, out of sample: the name left out
-///   of the whitening) is a sample of what a known object reaches, and the threshold is at most its
-///   β-quantile.
 /// - Where (almost) every name has one key, the memory has no evidence of how far views of one object spread.
 ///   It then assumes only that a taught object's new view is at least as similar to the memory as a
 ///   never-taught object is (the worst case: features that cannot tell objects apart), and the threshold is at
-///   most the β-quantile of the never-taught objects' best similarities (`unknown_best`). So refusals of taught
-///   objects stay below β even where the features separate nothing, and "no idea" is kept for what is less
-///   like this memory than nearly every other object — a photo unlike anything taught.
-/// - With fewer than 1/β samples of either kind (fewer than ten names at β = 0.1), the bound is the lowest
-///   left-out name's best similarity where the keys of different names point the same way (`alike`: median
-///   cosine ≥ [`whiten::SHARED_COSINE`]), and there is none where they are far apart.
+///   most the lowest of the never-taught objects' best similarities (`unknown_best`: each left-out name
+///   against the others). "No idea" is kept for what is less like this memory than every taught object is
+///   like the rest — a photo unlike anything taught. (The β-quantile there, as before, refused up to β of the
+///   taught objects' views where the nearest key was right: on COIL with keys compared as they are, `default`
+///   fell 0.5–0.8 points below its own nearest neighbour.)
+/// - Where names have several keys, each such key is also a new view of a taught object as seen from the
+///   others: its similarity to the nearest other key of its own name (`known_best`, out of sample: the name
+///   left out of the whitening), and the threshold is also at most its β-quantile. Both bounds hold: views
+///   taught from one sentence are neighbours, more alike than a later view of the object is to them.
+/// - With fewer than 1/β never-taught samples (fewer than ten names at β = 0.1) the lowest one still bounds the
+///   threshold where the keys of different names point the same way (`alike`: median cosine ≥
+///   [`whiten::SHARED_COSINE`]), and there is no bound where they are far apart: the α rule alone decides.
 ///
 /// The β-quantile is by nearest rank ([`stats::quantile`]).
 fn known_refusal_bound(
@@ -228,26 +237,25 @@ fn known_refusal_bound(
     // A β-quantile cannot be told from fewer than 1/β samples (with 5 names, the lowest of 5 is the
     // 20 % point at best).
     let needed = (1.0 / false_reject).ceil() as usize;
-    let sample = if known_best.len() >= needed.max(KNOWN_SAMPLES) {
-        known_best
-    } else if unknown_best.len() >= needed {
-        unknown_best
-    } else if alike && unknown_best.len() >= 2 {
+    let known = if known_best.len() >= needed.max(KNOWN_SAMPLES) {
+        stats::quantile(known_best, false_reject)
+    } else {
+        None
+    };
+    let unknown = if unknown_best.len() >= needed || (alike && unknown_best.len() >= 2) {
         // Keys of different names that point the same way (shop shelves, one turntable) say that these
         // features tell objects apart by small margins, so a new view of a taught object is no more like its
-        // key than other objects are like each other: the α rule alone would refuse most of them. The lowest
-        // left-out name's best similarity is the most the few samples can say.
-        return unknown_best
-            .iter()
-            .copied()
-            .reduce(f64::min)
-            .map(|m| m as f32);
+        // key than other objects are like each other: the α rule alone would refuse most of them.
+        unknown_best.iter().copied().reduce(f64::min)
     } else {
-        // Keys far apart (different photos): the α rule alone decides, and a photo unlike anything taught
-        // (the Hubble deep field among a cat, a cup and a motorcycle) is refused.
-        return None;
+        // Few names, keys far apart (different photos): the α rule alone decides, and a photo unlike anything
+        // taught (the Hubble deep field among a cat, a cup and a motorcycle) is refused.
+        None
     };
-    stats::quantile(sample, false_reject).map(|q| q as f32)
+    match (known, unknown) {
+        (Some(k), Some(u)) => Some(k.min(u) as f32),
+        (k, u) => k.or(u).map(|b| b as f32),
+    }
 }
 
 /// μ + z·σ (median and scaled MAD of `sims`) for the best of `names` draws, capped; `None` without samples.

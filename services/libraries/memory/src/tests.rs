@@ -41,6 +41,14 @@ impl World {
             .collect()
     }
 
+    /// A view of something that shares nothing with the objects of this world (not even their common
+    /// direction): less like every taught object than they are like each other.
+    fn unrelated(&mut self) -> Vec<f32> {
+        let own = gaussian(&mut self.rng, DIM, 2.5);
+        let noise = gaussian(&mut self.rng, DIM, 1.2);
+        own.iter().zip(noise).map(|(a, n)| a + n).collect()
+    }
+
     /// A view of an object never taught.
     fn stranger(&mut self) -> Vec<f32> {
         let own = gaussian(&mut self.rng, DIM, 2.5);
@@ -192,7 +200,7 @@ fn no_idea_for_an_unrelated_feature() {
     }
     let mut no_idea = 0;
     for _ in 0..50 {
-        let stranger = world.stranger();
+        let stranger = world.unrelated();
         if let Answer::NoIdea { reason } = memory.ask(&stranger).unwrap() {
             assert!(matches!(reason, NoIdea::BelowThreshold { .. }));
             no_idea += 1;
@@ -621,4 +629,44 @@ fn few_names_refuse_by_the_alpha_rule_only_where_their_keys_are_far_apart() {
             assert!(threshold > lowest, "apart: {threshold} <= {lowest}");
         }
     }
+}
+
+#[test]
+fn views_taught_together_do_not_raise_the_threshold_above_other_objects() {
+    // Each name taught from three neighbouring views (as from the frames of one sentence): their keys are
+    // far more like each other than a later view from another side is like them. The threshold stays at
+    // most the lowest best similarity of a left-out name to the others, so such a view is still named.
+    let mut world = World::new(12, 31);
+    let mut memory =
+        CosineMemory::new(CosineConfig::default(), Associations::new(DIM).unwrap()).unwrap();
+    let mut rng = StdRng::seed_from_u64(32);
+    for k in 0..12 {
+        for _ in 0..3 {
+            let near: Vec<f32> = world.prototypes[k]
+                .iter()
+                .zip(gaussian(&mut rng, DIM, 0.3))
+                .map(|(p, n)| p + n)
+                .collect();
+            memory.teach(&name(k), &near).unwrap();
+        }
+    }
+    let keys: Vec<Vec<f32>> = world.prototypes.clone();
+    let lowest = lowest_best_other(&keys);
+    assert!(
+        memory.threshold() <= lowest + 0.02,
+        "threshold {} above the lowest other-object similarity {lowest}",
+        memory.threshold()
+    );
+    let mut refused = 0;
+    for k in 0..12 {
+        for _ in 0..4 {
+            // Another side of the object: its own part changed as much as the noise of a view in this world.
+            let far = world.view(k);
+            match memory.ask(&far).unwrap().name() {
+                Some(n) => assert_eq!(n, name(k)),
+                None => refused += 1,
+            }
+        }
+    }
+    assert!(refused <= 2, "{refused} of 48 other views refused");
 }

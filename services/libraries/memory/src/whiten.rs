@@ -7,14 +7,16 @@
 //! λ keeps Σ near a multiple of the identity (plain centred cosine at λ = 1). Only the largest principal
 //! directions are kept (at most [`MAX_COMPONENTS`]): along the others the gain is close to 1 anyway.
 //!
-//! Which scatter S is, is decided from the keys alone ([`Whitening::choose`]):
+//! Whether to whiten, and which scatter S is, is decided from the keys alone ([`Whitening::choose`]):
+//! - only where different names' keys point mostly the same way (median cosine ≥ [`WHITEN_COSINE`]: DINOv2's
+//!   CLS tokens, 0.79 on COIL's turntable, 0.90 in shops; MobileNetV2 in shops, 0.75–0.79; EfficientNet-Lite0
+//!   in shops, 0.63). Where they are further apart (EfficientNet-Lite0 on COIL: 0.27, MobileNetV2 there:
+//!   0.52–0.58) the nearest key as it is was already as good as or better than any whitening measured — one
+//!   key per name or several — and the keys are compared as they are;
 //! - where names have several keys (corrections, repeated teaching: at least [`WITHIN_KEYS`] keys of names
 //!   with two or more), S is the scatter of each name's keys around their own name's mean: the memory has
 //!   seen how views of one object vary, and damps exactly that (as linear discriminant analysis does);
-//! - with one key per name it can only damp what the keys share, which helps only where different names' keys
-//!   point mostly the same way (median cosine ≥ [`SHARED_COSINE`]: DINOv2's CLS tokens, 0.79 on COIL's
-//!   turntable, 0.90 in shops); where they are already far apart (EfficientNet-Lite0 on COIL: 0.27) whitening
-//!   on a few keys damps the very directions that tell them apart, and the keys are compared as they are.
+//! - with one key per name it can only damp what the keys share.
 
 use crate::{kernel, Associations};
 
@@ -24,8 +26,13 @@ pub const FIT_SAMPLE: usize = 64;
 pub const MAX_COMPONENTS: usize = 32;
 /// Keys of names with two or more keys needed before their own spread is what is damped.
 pub const WITHIN_KEYS: usize = 8;
-/// With one key per name, whitening only where different names' keys have at least this median cosine (60°).
+/// Keys of different names with at least this median cosine (60°) "point the same way": features that tell
+/// objects apart by small margins, which the no-idea rule takes into account ([`crate::calibration`]).
 pub const SHARED_COSINE: f64 = 0.5;
+/// Whitening only where different names' keys have at least this median cosine (53°). Measured with
+/// `scripts/eval` on the development sets: whitening gained 1.9–6.6 points of one-shot accuracy at medians of
+/// 0.63–0.90 and lost 0.5–1.8 at 0.52–0.58 (MobileNetV2 on COIL), with one key per name and with several.
+pub const WHITEN_COSINE: f64 = 0.6;
 
 /// The transform x ↦ (x − μ) + Σᵢ gᵢ·((x − μ)·vᵢ)·vᵢ, proportional to Σ^(−1/2)(x − μ).
 #[derive(Debug, Clone)]
@@ -49,13 +56,10 @@ impl Whitening {
     /// The whitening for the keys of `set` numbered in `keys` (see the module documentation), `None` where the
     /// keys are better compared as they are.
     pub fn choose(set: &Associations, keys: &[usize], shrinkage: f32) -> Option<Self> {
-        if let Some(within) = Self::fit_within(set, keys, shrinkage) {
-            return Some(within);
-        }
-        if median_cross_cosine(set, keys)? < SHARED_COSINE {
+        if median_cross_cosine(set, keys)? < WHITEN_COSINE {
             return None;
         }
-        Self::fit_sampled(set, keys, shrinkage)
+        Self::fit_within(set, keys, shrinkage).or_else(|| Self::fit_sampled(set, keys, shrinkage))
     }
 
     /// Fits the transform on the spread of each name's keys around their name's mean, with the mean of all
@@ -350,22 +354,23 @@ mod tests {
         let all: Vec<usize> = (0..6).collect();
         // Orthogonal keys (cosine 0): nothing shared to damp.
         let apart = one_key_per_name(0.0);
-        assert!(median_cross_cosine(&apart, &all).unwrap() < SHARED_COSINE);
+        assert!(median_cross_cosine(&apart, &all).unwrap() < WHITEN_COSINE);
         assert!(Whitening::choose(&apart, &all, 0.5).is_none());
         // A common direction three times as long as each key's own (cosine ≈ 0.95).
         let alike = one_key_per_name(1.0);
-        assert!(median_cross_cosine(&alike, &all).unwrap() > SHARED_COSINE);
+        assert!(median_cross_cosine(&alike, &all).unwrap() > WHITEN_COSINE);
         assert!(Whitening::choose(&alike, &all, 0.5).is_some());
     }
 
     #[test]
     fn several_keys_per_name_damp_the_spread_of_their_views() {
-        // Two names on axes 0 and 1, their views spread along axis 2 — which tells nothing apart.
+        // Two names on axes 0 and 1, their views spread along axis 2 — which tells nothing apart — and both
+        // along axis 3, which all features share (so the keys of the two names point mostly the same way).
         let mut keys = Vec::new();
         for i in 0..6 {
             let jitter = i as f32 - 2.5;
-            keys.push(("a", vec![1.0, 0.0, jitter, 0.0]));
-            keys.push(("b", vec![0.0, 1.0, jitter, 0.0]));
+            keys.push(("a", vec![1.0, 0.0, jitter, 4.0]));
+            keys.push(("b", vec![0.0, 1.0, jitter, 4.0]));
         }
         let set = set_of(&keys);
         let all: Vec<usize> = (0..set.len()).collect();
@@ -374,9 +379,11 @@ mod tests {
             let out = kernel::unit(w.apply(v));
             out[2].abs()
         };
-        // After whitening, a view's offset along axis 2 weighs less than before.
-        let view = [1.0, 0.0, 2.0, 0.0];
-        assert!(along(&view) < kernel::unit(view.to_vec())[2].abs());
+        // After whitening, a view's offset along axis 2 weighs less than after centring alone.
+        let view = [1.0, 0.0, 2.0, 4.0];
+        let unit = kernel::unit(view.to_vec());
+        let centred: Vec<f32> = unit.iter().zip(&w.mean).map(|(x, m)| x - m).collect();
+        assert!(along(&view) < kernel::unit(centred)[2].abs());
         // Too few views of one name: not within-name whitening (and orthogonal keys: none at all).
         let few = set_of(&keys[..4]);
         assert!(Whitening::fit_within(&few, &[0, 1, 2, 3], 0.5).is_none());
