@@ -13,8 +13,9 @@
 //!   from them. That threshold is then lowered so that few new views of taught objects are refused: never
 //!   above the lowest best similarity a left-out name reaches against the others (in the worst case of
 //!   features that tell nothing apart, a new view of a taught object is that alike), and, where names have
-//!   several keys, never above the β-quantile (`false_reject`) of their own keys' similarities to each other;
-//!   with fewer than 1/β names whose keys are far apart, the α rule alone (see [`known_refusal_bound`]).
+//!   several keys, never above the β-quantile (`false_reject`) of their own keys' similarities to each other.
+//!   With fewer than 1/β names, the α rule alone where their keys are far apart, and no "no idea" where they
+//!   point the same way (see [`known_refusal_bound`]).
 //!
 //! It only reads the stored keys and what the memory derived from them; it never changes the memory.
 
@@ -223,9 +224,9 @@ fn leave_one_out_threshold(
 ///   others: its similarity to the nearest other key of its own name (`known_best`, out of sample: the name
 ///   left out of the whitening), and the threshold is also at most its β-quantile. Both bounds hold: views
 ///   taught from one sentence are neighbours, more alike than a later view of the object is to them.
-/// - With fewer than 1/β never-taught samples (fewer than ten names at β = 0.1) the lowest one still bounds the
-///   threshold where the keys of different names point the same way (`alike`: median cosine ≥
-///   [`whiten::SHARED_COSINE`]), and there is no bound where they are far apart: the α rule alone decides.
+/// - With fewer than 1/β never-taught samples (fewer than ten names at β = 0.1): where the keys of different
+///   names point the same way (`alike`: median cosine ≥ [`whiten::SHARED_COSINE`]), no "no idea" at all;
+///   where they are far apart, no bound: the α rule alone decides.
 ///
 /// The β-quantile is by nearest rank ([`stats::quantile`]).
 fn known_refusal_bound(
@@ -242,11 +243,15 @@ fn known_refusal_bound(
     } else {
         None
     };
-    let unknown = if unknown_best.len() >= needed || (alike && unknown_best.len() >= 2) {
-        // Keys of different names that point the same way (shop shelves, one turntable) say that these
-        // features tell objects apart by small margins, so a new view of a taught object is no more like its
-        // key than other objects are like each other: the α rule alone would refuse most of them.
+    let unknown = if unknown_best.len() >= needed {
         unknown_best.iter().copied().reduce(f64::min)
+    } else if alike {
+        // Keys of different names that point the same way (shop shelves, one turntable) say that these
+        // features tell objects apart by small margins: a new view of a taught object is often less like its
+        // key than the few taught objects are like each other (grocery: the lowest of them refused 17 % of
+        // the questions with two names taught), and nothing yet says by how much. Until 1/β names are known
+        // the nearest key is named.
+        Some(f64::NEG_INFINITY)
     } else {
         // Few names, keys far apart (different photos): the α rule alone decides, and a photo unlike anything
         // taught (the Hubble deep field among a cat, a cup and a motorcycle) is refused.

@@ -622,8 +622,12 @@ fn few_names_refuse_by_the_alpha_rule_only_where_their_keys_are_far_apart() {
         let lowest = lowest_best_other(&keys);
         let threshold = memory.threshold();
         if alike {
-            // A new view no more like its key than other objects are like each other is still named.
-            assert!(threshold <= lowest + 1e-6, "alike: {threshold} > {lowest}");
+            // Nothing yet says how much less like its key than the others a new view may be: it is named,
+            // however far below what other objects reach (the default floor, cosine 0).
+            assert!(
+                threshold <= 0.0,
+                "alike: {threshold} (lowest other {lowest})"
+            );
         } else {
             // Far apart: the α rule alone, above what any other object reaches.
             assert!(threshold > lowest, "apart: {threshold} <= {lowest}");
