@@ -30,8 +30,8 @@ pub const WITHIN_KEYS: usize = 8;
 /// objects apart by small margins, which the no-idea rule takes into account ([`crate::calibration`]).
 pub const SHARED_COSINE: f64 = 0.5;
 /// Whitening only where different names' keys have at least this median cosine (53°). Measured with
-/// `scripts/eval` on the development sets: whitening gained 1.9–6.6 points of one-shot accuracy at medians of
-/// 0.63–0.90 and lost 0.5–1.8 at 0.52–0.58 (MobileNetV2 on COIL), with one key per name and with several.
+/// `scripts/eval` on the development sets: whitening gained 3.1–9.8 points of one-shot accuracy at medians of
+/// 0.63–0.90 and lost 1.3–1.8 at 0.52–0.58 (MobileNetV2 on COIL), with one key per name and with several.
 pub const WHITEN_COSINE: f64 = 0.6;
 
 /// The transform x ↦ (x − μ) + Σᵢ gᵢ·((x − μ)·vᵢ)·vᵢ, proportional to Σ^(−1/2)(x − μ).

@@ -95,12 +95,16 @@ impl Selection {
 /// The feature choices tried for `spec`: CLS, the mean of the patch tokens where the model has tokens, and any
 /// the user asked for with `--feature`.
 fn features_of(spec: &ModelSpec, asked: &[FeatureSelect]) -> Vec<FeatureSelect> {
+    // The tokens are the final block's: a choice of the file's own CLS model only. A variant reading another
+    // output (DINOv2's intermediate CLS tokens, their concatenation) would rank the same token feature again,
+    // or one of a width its spec does not declare (1536 for `dinov2-s14-cat8-11`, whose load then fails).
+    let tokens = spec.tokens_output.is_some() && spec.output == "cls";
     let mut list = vec![FeatureSelect::Cls];
-    if spec.tokens_output.is_some() {
+    if tokens {
         list.push(FeatureSelect::MeanPatch);
     }
     for f in asked {
-        if !list.contains(f) && (!f.uses_tokens() || spec.tokens_output.is_some()) {
+        if !list.contains(f) && (!f.uses_tokens() || tokens) {
             list.push(*f);
         }
     }
@@ -395,5 +399,21 @@ mod tests {
         );
         assert!(md.contains("| too slow | slow |"), "{md}");
         assert!(md.contains("- x: no file"), "{md}");
+    }
+
+    #[test]
+    fn token_features_are_ranked_for_the_cls_model_only() {
+        let registry = vision::ModelRegistry::builtin();
+        let choices = |name: &str| features_of(registry.get(name).unwrap(), &[]);
+        assert_eq!(
+            choices("dinov2-s14"),
+            vec![FeatureSelect::Cls, FeatureSelect::MeanPatch]
+        );
+        for variant in ["dinov2-s14-l8", "dinov2-s14-cat8-11", "mobilenetv2-384"] {
+            assert_eq!(choices(variant), vec![FeatureSelect::Cls], "{variant}");
+        }
+        let asked = [FeatureSelect::MeanPatch];
+        let cat = features_of(registry.get("dinov2-s14-cat8-11").unwrap(), &asked);
+        assert_eq!(cat, vec![FeatureSelect::Cls]);
     }
 }
