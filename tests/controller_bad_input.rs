@@ -1,6 +1,6 @@
 //! Bad input to the real controller: a damaged memory file (kept aside, never replaced), empty and huge
 //! transcripts, a 1,000-character name, no features, NaN features and features of another dimension (a
-//! perception model swap from dinov2-s14's 384-d to efficientnet-lite0's 1280-d features of the same photo) —
+//! perception model swap from the default model's 384-d to efficientnet-lite0's 1280-d features of the same photo) —
 //! each handled clearly, no crash, nothing lost. Features are those of real photos (through the real `embed`).
 //! (Non-UTF-8 transcripts cannot be written as text entries; the controller's unit tests cover them.)
 

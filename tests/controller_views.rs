@@ -1,6 +1,6 @@
 //! Teaching from the frames of a sentence, with the real processes: the camera shows a short folder of
 //! views of scikit-image's cat (made here from the cached photo: mirrored and cropped, a few frames each),
-//! perception computes their features (DINOv2 through ONNX Runtime), the listener plays the scenario's
+//! perception computes their features (the default model through ONNX Runtime), the listener plays the scenario's
 //! recording of "This is a cat." and the transcriber writes it; the controller then stores several of the
 //! frames seen while the sentence was said as keys of one name, which the memory file shows.
 //!
@@ -85,7 +85,7 @@ fn a_teaching_stores_several_views_of_one_name() {
 
     let mut daemon = td.start_daemon();
     let mut agents: Vec<Proc> = vec![
-        td.spawn_logged("perception", &["--model", "dinov2-s14"], &log("perception")),
+        td.spawn_logged("perception", &[], &log("perception")),
         td.spawn_logged("transcriber", &[], &log("transcriber")),
         td.spawn_logged(
             "controller",

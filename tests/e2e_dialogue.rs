@@ -1,5 +1,5 @@
 //! The paper's Fig. 7 dialogue end to end, with every real process: the blackboard daemon, the camera showing
-//! the replay scenario's photos, perception (DINOv2 through ONNX Runtime), the listener replaying the
+//! the replay scenario's photos, perception (the default model through ONNX Runtime), the listener replaying the
 //! scenario's espeak-ng recordings, the transcriber (Whisper tiny.en through whisper.cpp), the controller, lips
 //! and the viewer — and `dialogue`, the follower `scripts/demo --replay --once` uses, judging every reply.
 //!
@@ -45,7 +45,7 @@ fn fig7_dialogue_with_every_real_process() {
     let memory = path(&work.path().join("memory.json"));
     let voice_arg = format!("file:{}", path(&voice));
     let mut agents: Vec<Proc> = vec![
-        td.spawn_logged("perception", &["--model", "dinov2-s14"], &log("perception")),
+        td.spawn_logged("perception", &[], &log("perception")),
         td.spawn_logged("transcriber", &[], &log("transcriber")),
         td.spawn_logged(
             "controller",

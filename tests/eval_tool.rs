@@ -102,7 +102,7 @@ fn evaluates_a_photo_folder_and_reuses_its_features_after_a_copy() {
 
     let first = eval_json(&data, &root.join("out-1"), &cache);
     let run = &first["runs"][0];
-    assert_eq!(run["model"], "dinov2-s14", "the default model");
+    assert_eq!(run["model"], "mobilenetv2-384", "the default model");
     assert_eq!(run["counts"]["classes"], 4);
     assert_eq!(run["counts"]["asked"], 4);
     assert_eq!(run["counts"]["computed"], 8, "every photo embedded once");

@@ -53,7 +53,7 @@ impl Run {
         };
         let memory = path(&run.logs.join("memory.json"));
         let voice = format!("file:{}", path(voice));
-        run.spawn("perception", &["--model", "dinov2-s14"]);
+        run.spawn("perception", &[]);
         run.spawn("transcriber", &[]);
         run.spawn("controller", &["--memory", &memory, "--voice", &voice]);
         for (name, ready) in [

@@ -16,10 +16,10 @@ use harness::{Proc, TestDomain};
 use shared::payload::FeatureHeader;
 use shared::{clock, Domain, Features, Value};
 
-/// The dimension of the default model's CLS feature (DINOv2 ViT-S/14).
+/// The dimension of the default model's feature (384 floats on the wire, whatever the backbone).
 pub const DIM: usize = 384;
-/// The default vision model, the one the controller's memory is taught with here.
-pub const MODEL: &str = "dinov2-s14";
+/// The default vision model (`vision::DEFAULT_MODEL`), the one the controller's memory is taught with here.
+pub const MODEL: &str = "mobilenetv2-384";
 /// A model with features of another dimension (1280), for the "model swapped" cases.
 pub const OTHER_MODEL: &str = "efficientnet-lite0";
 
@@ -41,7 +41,7 @@ const PHOTOS: &[&str] = &[
 
 /// The feature vector of a photo by its short name: `chelsea`, `coffee`, `motorcycle_left`,
 /// `motorcycle_right`, `rocket`, `astronaut`, `hubble_deep_field`, and the views `cat-mirrored`, `cup-cropped`,
-/// `rocket-rotated` — computed once per test binary by `embed --model dinov2-s14`.
+/// `rocket-rotated` — computed once per test binary by `embed --model` [`MODEL`].
 pub fn photo(name: &str) -> Vec<f32> {
     static FEATURES: OnceLock<HashMap<String, Vec<f32>>> = OnceLock::new();
     let all = FEATURES.get_or_init(|| embed(MODEL, PHOTOS));

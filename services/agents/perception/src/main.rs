@@ -16,8 +16,8 @@ use vision::{FeatureSelect, RgbFrame, RgbImage};
 #[derive(Parser, Debug)]
 #[command(name = "perception", version)]
 struct Args {
-    /// Vision model: `dinov2-s14` (default), `dinov2-s14-int8`, `dinov2-s14-bf16`, `efficientnet-lite0`,
-    /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`, or one defined in --model-config.
+    /// Vision model: `mobilenetv2-384` (default), `dinov2-s14` (the paper's), any other built-in
+    /// (`scripts/eval --select` ranks them; config/models.toml lists them), or one defined in --model-config.
     #[arg(long, default_value = vision::DEFAULT_MODEL)]
     model: String,
     /// Which part of the output becomes the feature: `cls`, `mean-patch` or `token:N` (default: the model's).

@@ -12,8 +12,10 @@ use serde::Deserialize;
 
 use crate::error::{Result, VisionError};
 
-/// Name of the model used when none is asked for: the paper's kind of backbone (a DINO-family ViT-S, 384-d).
-pub const DEFAULT_MODEL: &str = "dinov2-s14";
+/// Name of the model used when none is asked for: the best 384-float row of `scripts/eval --select` on the
+/// development sets (docs/evaluation.md), MobileNetV2's average pool through the projection shipped in its file.
+/// The paper's backbone (DINOv2-S/14's CLS, `dinov2-s14`) is the `paper` profile's.
+pub const DEFAULT_MODEL: &str = "mobilenetv2-384";
 
 /// ImageNet channel means, RGB order.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];

@@ -26,7 +26,7 @@ struct Args {
     /// Model to use: a built-in (`dinov2-s14`, `dinov2-s14-int8`, `dinov2-s14-bf16`, `efficientnet-lite0`,
     /// `efficientnet-lite0-int8`, `efficientnet-lite0-bf16`) or one defined in --model-config, optionally with
     /// `@ENGINE` (`auto`, `cpu`, `cpu-int8`, `openvino-bf16`, `openvino-f32`); the built-ins' own engine is `auto`.
-    /// Default: dinov2-s14, or the only model of --model-config.
+    /// Default: the built-in default (`mobilenetv2-384`), or the only model of --model-config.
     #[arg(long)]
     model: Option<String>,
 

@@ -29,7 +29,7 @@ const GOAL_P90_MS: f64 = 600.0;
 #[command(name = "bench e2e")]
 struct Options {
     /// Perception's model.
-    #[arg(long, default_value = "dinov2-s14")]
+    #[arg(long, default_value = vision::DEFAULT_MODEL)]
     model: String,
     /// The camera's frame rate.
     #[arg(long, default_value_t = 10.0)]

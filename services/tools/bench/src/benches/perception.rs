@@ -35,8 +35,8 @@ struct Args {
     /// The models, separated by spaces.
     #[arg(
         long,
-        default_value = "dinov2-s14 dinov2-s14-int8 dinov2-s14-bf16 efficientnet-lite0 efficientnet-lite0-int8 \
-                         efficientnet-lite0-bf16"
+        default_value = "mobilenetv2-384 dinov2-s14 dinov2-s14-int8 dinov2-s14-bf16 efficientnet-lite0 \
+                         efficientnet-lite0-int8 efficientnet-lite0-bf16"
     )]
     models: String,
     /// The camera's frames: synthetic, or the sample photos (folder).
@@ -196,7 +196,7 @@ fn model_call(
             .arg(&reference.script)
             .args([
                 &agent.file,
-                output_of(model),
+                &output_of(model),
                 &a.calls.to_string(),
                 &a.threads.to_string(),
                 mode,
@@ -220,13 +220,11 @@ fn model_call(
     })
 }
 
-/// The model's feature output.
-fn output_of(model: &str) -> &'static str {
-    if model.starts_with("efficientnet") {
-        "features"
-    } else {
-        "cls"
-    }
+/// The model's feature output, as the built-in registry names it (a name it does not know: DINOv2's `cls`).
+fn output_of(model: &str) -> String {
+    vision::ModelRegistry::builtin()
+        .select(model)
+        .map_or_else(|_| "cls".to_owned(), |spec| spec.output)
 }
 
 /// The model's goal for one call, in ms.
