@@ -446,7 +446,10 @@ fn a_memory_file_is_per_domain_and_locked() {
         )
         .no_panic();
     assert!(
-        check.stdout.contains(&format!("memory/{}.json", a.name())),
+        // The file is also per model (the main set's), so a memory of another backbone is never read as this one's.
+        check
+            .stdout
+            .contains(&format!("memory/{}-mobilenetv2-384.json", a.name())),
         "{check:?}"
     );
 }
