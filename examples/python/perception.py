@@ -3,7 +3,7 @@
 
     scripts/supervisor swap perception --with 'python examples/python/perception.py'
 
-It runs the model file the Rust agent runs (the vision crate's default, dinov2-s14, as defined in
+It runs the model file the Rust agent runs (the vision crate's default, mobilenetv2-384, as defined in
 config/models.toml) on onnxruntime, with the same preprocessing: the short side scaled to the input size by a
 bilinear convolution over the centre square of the frame, then (value·scale − mean) / std per channel, planar NCHW
 float32. Frames are read in place from the camera's shared memory (no copy) and only the newest is taken.
@@ -85,7 +85,7 @@ class Model:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--domain", default=None, help="blackboard domain (default: $WHATISTHIS_DOMAIN)")
-    parser.add_argument("--model", default="dinov2-s14", help="a [[model]] of --model-config")
+    parser.add_argument("--model", default="mobilenetv2-384", help="a [[model]] of --model-config")
     parser.add_argument("--model-config", default=str(REPO / "config" / "models.toml"))
     parser.add_argument("--camera-key", default="camera")
     parser.add_argument("--features-key", default="features")

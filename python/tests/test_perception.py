@@ -13,11 +13,13 @@ EXAMPLE = REPO / "examples" / "python" / "perception.py"
 
 def test_python_perception_matches_the_rust_agent(domain):
     photos = CACHE / "images" / "skimage"
-    if not (photos / "coffee.png").exists() or not (CACHE / "models" / "dinov2-s14.onnx").exists():
-        pytest.fail(f"{photos} or the dinov2-s14 model is missing: run scripts/fetch-models")
+    if not (photos / "coffee.png").exists() or not (CACHE / "models" / "mobilenetv2.onnx").exists():
+        pytest.fail(f"{photos} or the mobilenetv2 model is missing: run scripts/fetch-models")
     domain.start_daemon()
     space = domain.space("compare")
-    domain.spawn([binary("perception")])
+    # fp32 on both sides: the comparison is of the model file and the preprocessing, not of an engine's rounding
+    # (OpenVINO's bf16, which `auto` takes on an AMX CPU, is 0.99 from fp32 on MobileNetV2).
+    domain.spawn([binary("perception"), "--model", "mobilenetv2-384@cpu"])
     domain.python(str(EXAMPLE), "--features-key", "features-py", "--threads", "1")
     rust, python = space.trigger("features"), space.trigger("features-py")
     domain.spawn([binary("camera"), "--source", f"folder:{photos}", "--fps", "1"])

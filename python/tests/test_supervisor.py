@@ -34,7 +34,7 @@ def process_set(path, photos, memory):
     without a voice; agents run in the project root."""
     agents = [
         ("camera", ["--source", f"folder:{photos}/cat", "--fps", "5", "--size", "320x240"]),
-        ("perception", ["--model", "dinov2-s14", "--threads", "1"]),
+        ("perception", ["--model", "mobilenetv2-384", "--threads", "1"]),
         ("controller", ["--memory", memory, "--voice", "none"]),
     ]
     text = (f'[supervisor]\nbin_dirs = ["{BIN_DIR}"]\nworkdir = "{REPO}"\nstop_timeout = 3\n\n'
@@ -75,8 +75,8 @@ def say(space, text):
 
 def test_perception_swapped_for_the_python_agent_mid_dialogue(domain):
     skimage = CACHE / "images" / "skimage"
-    if not (skimage / "chelsea.png").exists() or not (CACHE / "models" / "dinov2-s14.onnx").exists():
-        pytest.fail(f"{skimage} or the dinov2-s14 model is missing: run scripts/fetch-models")
+    if not (skimage / "chelsea.png").exists() or not (CACHE / "models" / "mobilenetv2.onnx").exists():
+        pytest.fail(f"{skimage} or the mobilenetv2 model is missing: run scripts/fetch-models")
     work = tempfile.TemporaryDirectory(prefix="wit-pytest-")
     root = pathlib.Path(work.name)
     for what, photo in (("cat", "chelsea.png"), ("cup", "coffee.png")):
@@ -112,7 +112,7 @@ def test_perception_swapped_for_the_python_agent_mid_dialogue(domain):
         assert say(space, "What is this?") == "This is a cat."
         assert "SIGKILL" in (again["last_exit"] or ""), again
         log = supervisor(domain, "logs", "perception").stdout
-        assert log.count("perception.py: dinov2-s14") == 2, log
+        assert log.count("perception.py: mobilenetv2-384") == 2, log
     finally:
         supervisor(domain, "down", check=False)
         work.cleanup()
