@@ -8,20 +8,10 @@
 //!
 //! Needs the model cache and the scenario (`scripts/setup` makes both).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
-use harness::{wait_for_log, Proc, TestDomain};
-
-fn scenario_dir() -> PathBuf {
-    let dir = shared::paths::cache_dir().join("scenario");
-    assert!(
-        dir.join("scenario.json").is_file(),
-        "no replay scenario in {}: run scripts/setup (or scripts/make-scenario)",
-        dir.display()
-    );
-    dir
-}
+use harness::{scenario_dir, wait_for_log, Proc, TestDomain};
 
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();

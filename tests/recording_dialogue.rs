@@ -8,17 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use harness::{wait_for_log, Proc, TestDomain};
-
-fn scenario_dir() -> PathBuf {
-    let dir = shared::paths::cache_dir().join("scenario");
-    assert!(
-        dir.join("scenario.json").is_file(),
-        "no replay scenario in {}: run scripts/setup (or scripts/make-scenario)",
-        dir.display()
-    );
-    dir
-}
+use harness::{scenario_dir, wait_for_log, Proc, TestDomain};
 
 fn path(p: &Path) -> String {
     p.to_str().expect("UTF-8 path").to_owned()

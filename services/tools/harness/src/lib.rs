@@ -439,3 +439,15 @@ pub fn http_response(raw: &[u8]) -> (u16, String) {
         .unwrap_or_default();
     (status, body)
 }
+
+/// The replay scenario that `scripts/setup` (`scripts/make-scenario`) builds in the cache; panics naming the
+/// command to run when it is missing, as a test's setup should.
+pub fn scenario_dir() -> std::path::PathBuf {
+    let dir = shared::paths::cache_dir().join("scenario");
+    assert!(
+        dir.join("scenario.json").is_file(),
+        "no replay scenario in {}: run scripts/setup (or scripts/make-scenario)",
+        dir.display()
+    );
+    dir
+}
