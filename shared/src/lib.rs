@@ -15,6 +15,7 @@ pub mod keys;
 pub mod paths;
 pub mod payload;
 pub mod protocol;
+pub mod record;
 pub mod value;
 
 pub use domain::Domain;

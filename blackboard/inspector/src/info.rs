@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
 
-use crate::entry::Content;
+use crate::entry::{payload_of, Content};
 use crate::mcap_file::{Cut, RecordingReader};
 
 #[derive(Default)]
@@ -53,7 +53,7 @@ pub fn summarise(path: &Path) -> anyhow::Result<Summary> {
         if kind == "none" {
             s.invalidations += 1;
         }
-        s.bytes += r.content.payload().map_or(0, |p| p.bytes()) as u64;
+        s.bytes += payload_of(&r.content).map_or(0, |p| p.bytes()) as u64;
         s.last_ns = read.log_time;
         if !s.writers.contains(&r.stamp.writer) {
             s.writers.push(r.stamp.writer.clone());
@@ -103,7 +103,7 @@ pub fn entries(path: &Path, out: &mut impl std::io::Write) -> anyhow::Result<boo
 
 /// A small value as JSON, or a payload's length and the digest of what a replay keeps of it.
 fn describe(c: &Content) -> (serde_json::Value, serde_json::Value) {
-    match (c, c.payload()) {
+    match (c, payload_of(c)) {
         (_, Some(p)) => (
             serde_json::json!({ "len": p.elements() }),
             format!("{:08x}", p.digest()).into(),
