@@ -6,6 +6,10 @@ use std::path::PathBuf;
 
 /// Environment variable naming the domain when `--domain` is not given.
 pub const DOMAIN_ENV: &str = "WHATISTHIS_DOMAIN";
+/// Environment variable that hands an agent its `[agent.settings]` table of the process set, as JSON (the
+/// supervisor expands `${VAR}` in its strings first). An agent with structured settings, the bridge, reads them
+/// from here when it is not given a settings file.
+pub const AGENT_SETTINGS_ENV: &str = "WHATISTHIS_AGENT_SETTINGS";
 
 /// The domain used when neither `--domain` nor `WHATISTHIS_DOMAIN` is set.
 pub const DEFAULT_DOMAIN: &str = "default";

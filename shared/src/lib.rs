@@ -5,6 +5,7 @@
 //! `ZeroCopySend`, so iceoryx2 matches the same type on both sides. This crate must never open a port, spawn a
 //! thread or allocate shared memory itself: it only describes bytes and the rules that read them.
 
+pub mod bridge;
 pub mod clock;
 pub mod domain;
 pub mod entry;

@@ -31,6 +31,22 @@ pub struct Stamp {
 }
 
 impl Stamp {
+    /// The stamp of the write that `h`, an entry's header, describes.
+    pub fn of(h: &crate::EntryHeader) -> Self {
+        Self {
+            seq: h.seq,
+            written_ns: h.written_ns,
+            validity_ns: if h.expires_ns == 0 {
+                0
+            } else {
+                h.expires_ns.saturating_sub(h.written_ns).max(1)
+            },
+            priority: h.priority,
+            writer: h.writer_name.as_str().to_owned(),
+            writer_pid: h.writer_pid,
+        }
+    }
+
     /// The validity in seconds as a write takes it (`None`: no expiry).
     pub fn validity(&self) -> Option<f64> {
         (self.validity_ns != 0).then(|| self.validity_ns as f64 / 1e9)

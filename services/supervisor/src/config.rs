@@ -258,6 +258,8 @@ section_with_policy! {
         cpus: Vec<i64>,
         #[serde(default = "yes")]
         enabled: bool,
+        /// The agent's own structured settings (the bridge's), handed to it as JSON.
+        settings: Option<toml::Table>,
     }
 }
 
@@ -283,6 +285,7 @@ struct Override {
     env: BTreeMap<String, String>,
     cpus: Option<Vec<i64>>,
     enabled: Option<bool>,
+    settings: Option<toml::Table>,
 }
 
 fn yes() -> bool {
@@ -378,6 +381,12 @@ pub fn parse(text: &str, path: &Path, profile: Option<&str>) -> Result<ProcessSe
         {
             env.insert(k.clone(), command_line::expand(v).map_err(spec_err)?);
         }
+        if let Some(table) = o.and_then(|o| o.settings.as_ref()).or(a.settings.as_ref()) {
+            let expanded = expand_settings(&toml::Value::Table(table.clone())).map_err(spec_err)?;
+            // A TOML table of strings, numbers, booleans, arrays and tables always has a JSON form.
+            let json = serde_json::to_string(&expanded).unwrap_or_default();
+            env.insert(shared::domain::AGENT_SETTINGS_ENV.to_owned(), json);
+        }
         let policy = policy(&file.defaults, &a.policy())
             .map_err(|m| invalid(format!("agent {}: {m}", a.name)))?;
         let daemon = a
@@ -413,6 +422,25 @@ pub fn parse(text: &str, path: &Path, profile: Option<&str>) -> Result<ProcessSe
         profile: profile.map(str::to_owned),
         settings,
         agents,
+    })
+}
+
+/// `settings` with `${VAR}` (and a leading `~`) expanded in every string, as in arguments.
+fn expand_settings(v: &toml::Value) -> Result<toml::Value, command_line::SpecError> {
+    Ok(match v {
+        toml::Value::String(s) => toml::Value::String(command_line::expand(s)?),
+        toml::Value::Array(items) => toml::Value::Array(
+            items
+                .iter()
+                .map(expand_settings)
+                .collect::<Result<_, _>>()?,
+        ),
+        toml::Value::Table(t) => toml::Value::Table(
+            t.iter()
+                .map(|(k, v)| Ok((k.clone(), expand_settings(v)?)))
+                .collect::<Result<_, command_line::SpecError>>()?,
+        ),
+        other => other.clone(),
     })
 }
 
@@ -615,6 +643,35 @@ args = ["--source", "folder:/data/images"]
         );
         let e = p(GOOD, Some("nope")).unwrap_err().to_string();
         assert!(e.contains("no profile [profiles.nope]"), "{e}");
+    }
+
+    #[test]
+    fn settings_reach_the_agent_as_json_with_variables_expanded() {
+        std::env::set_var("WIT_SETTINGS_TEST_PORT", "7501");
+        let text = "[[agent]]\nname='bridge'\nbinary='bridge'\n[agent.settings]\nimport=['features']\n\
+                    [agent.settings.zenoh]\nlisten.endpoints=['tcp/127.0.0.1:${WIT_SETTINGS_TEST_PORT}']\n\
+                    [profiles.other.bridge.settings]\nimport=['name']\n";
+        let json = |set: &ProcessSet| -> serde_json::Value {
+            let env = &set.agent("bridge").unwrap().env;
+            serde_json::from_str(&env[shared::domain::AGENT_SETTINGS_ENV]).unwrap()
+        };
+        let set = p(text, None).unwrap();
+        assert_eq!(
+            json(&set),
+            serde_json::json!({"import": ["features"], "zenoh": {"listen": {"endpoints": ["tcp/127.0.0.1:7501"]}}})
+        );
+        assert_eq!(
+            json(&p(text, Some("other")).unwrap()),
+            serde_json::json!({"import": ["name"]})
+        );
+        let unset = text.replace("WIT_SETTINGS_TEST_PORT", "WIT_SETTINGS_TEST_UNSET");
+        assert!(p(&unset, None).is_err());
+        let none = p("[[agent]]\nname='a'\nbinary='x'\n", None).unwrap();
+        assert!(!none
+            .agent("a")
+            .unwrap()
+            .env
+            .contains_key(shared::domain::AGENT_SETTINGS_ENV));
     }
 
     #[test]

@@ -33,6 +33,9 @@ pub enum Kind {
     Frame,
     /// `shared::Features`: latency from the source frame's `frame_captured_ns` (frame → features).
     Features,
+    /// `shared::Frame`: latency from the frame's `captured_ns`, which a bridge carries to another domain (its
+    /// `tag` is the last publisher's, the bridge's).
+    Captured,
 }
 
 /// How long past the window's end a subscriber keeps listening for frames stamped inside it.
@@ -44,6 +47,10 @@ pub fn run(space: &Space, a: &SubscribeArgs) -> anyhow::Result<()> {
         Kind::Frame => listen::<Frame>(space, a, "frame", |v, key| {
             let h = v.header();
             (stamp_key(key, h.tag.origin), h.frame_seq, h.tag.written_ns)
+        }),
+        Kind::Captured => listen::<Frame>(space, a, "frame", |v, key| {
+            let h = v.header();
+            (stamp_key(key, h.tag.origin), h.frame_seq, h.captured_ns)
         }),
         Kind::Features => listen::<Features>(space, a, "feature", |v, key| {
             let h: &FeatureHeader = v.header();

@@ -3,6 +3,7 @@
 //! [`crate::record::Run`]: headline figures for the summary table and the full report.
 
 pub mod blackboard;
+pub mod bridge;
 pub mod e2e;
 pub mod memory;
 pub mod perception;
@@ -28,6 +29,10 @@ const ALL: &[Bench] = &[
     Bench {
         name: "blackboard",
         run: blackboard::run,
+    },
+    Bench {
+        name: "bridge",
+        run: bridge::run,
     },
     Bench {
         name: "e2e",

@@ -80,3 +80,64 @@ pub fn line_of(
     }
     Ok(None)
 }
+
+/// CPU seconds each of `pids` uses in the window `t0..t1` (monotonic ns), waited for here.
+pub fn cpu_over(pids: &[u32], t0: u64, t1: u64) -> Vec<f64> {
+    let wait_until = |ns: u64| {
+        std::thread::sleep(std::time::Duration::from_nanos(
+            ns.saturating_sub(shared::clock::now_ns()),
+        ))
+    };
+    wait_until(t0);
+    let c0: Vec<f64> = pids
+        .iter()
+        .map(|&p| harness::children::cpu_seconds(p))
+        .collect();
+    wait_until(t1);
+    pids.iter()
+        .zip(c0)
+        .map(|(&p, c)| harness::children::cpu_seconds(p) - c)
+        .collect()
+}
+
+/// The JSON report each of `children` of `procs` prints at its end (not a readiness line), in their order,
+/// within 30 s of the monotonic time `end_ns`.
+pub fn reports(
+    procs: &mut Children,
+    children: &[usize],
+    end_ns: u64,
+) -> anyhow::Result<Vec<serde_json::Value>> {
+    let deadline = std::time::Instant::now()
+        + std::time::Duration::from_nanos(end_ns.saturating_sub(shared::clock::now_ns()))
+        + std::time::Duration::from_secs(30);
+    let is_report = |line: &str| {
+        serde_json::from_str::<serde_json::Value>(line).is_ok_and(|v| v.get("ready").is_none())
+    };
+    let lines = procs.one_line_each(children, deadline, "its report", is_report)?;
+    Ok(lines
+        .iter()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+/// Adds a `stress subscribe` report's histogram (value, count pairs) to `into`.
+pub fn add_hist(into: &mut Vec<(u64, u64)>, report: &serde_json::Value) {
+    for pair in report["hist"].as_array().into_iter().flatten() {
+        into.push((pair[0].as_u64().unwrap_or(0), pair[1].as_u64().unwrap_or(0)));
+    }
+}
+
+/// The `q` quantile of a histogram given as (value, count) pairs; NaN when it is empty.
+pub fn quantile(hist: &mut [(u64, u64)], q: f64) -> f64 {
+    hist.sort_unstable();
+    let total: u64 = hist.iter().map(|p| p.1).sum();
+    let rank = (q * total as f64).ceil().max(1.0) as u64;
+    let mut seen = 0;
+    for &(value, count) in hist.iter() {
+        seen += count;
+        if seen >= rank {
+            return value as f64;
+        }
+    }
+    f64::NAN
+}
