@@ -2,8 +2,11 @@
 //!
 //! It owns the writer of the table (an iceoryx2 blackboard of [`EntrySlot`]s), serves write requests, applies
 //! the paper's priority rule, stamps time, validity, writer and sequence, fires the key's trigger on accepted
-//! writes and tells the writer its verdict. It never touches payload bytes: those stay in the writer's
-//! publisher memory and readers take the samples themselves.
+//! writes and tells the writer its verdict, and journals each accepted write for the readers that must see every
+//! one ([`journal`]). It never touches payload bytes: those stay in the writer's publisher memory and readers take
+//! the samples themselves.
+
+pub mod journal;
 
 use std::collections::HashMap;
 use std::sync::{Condvar, Mutex};
@@ -22,6 +25,7 @@ use crate::files;
 use crate::ipc::{self as services, SlotIndex, TRIGGER_EVENT};
 use crate::signals;
 use crate::snapshot::{Saved, Snapshot};
+use journal::Journal;
 
 /// Node name of the daemon; clients and the inspector find it by this name.
 pub const DAEMON_NODE_NAME: &str = "blackboardd";
@@ -56,6 +60,7 @@ struct State {
     writer: iceoryx2::port::writer::Writer<ipc::Service, SlotIndex>,
     stuck: Vec<bool>,
     triggers: HashMap<usize, Notifier<ipc::Service>>,
+    journal: Journal,
     node: Node<ipc::Service>,
     snapshot: Snapshot,
     dirty: bool,
@@ -104,6 +109,7 @@ impl Daemon {
             &exchange.replies,
             "the reply notifier",
         )?;
+        let journal = Journal::open(&node)?;
 
         let snapshot = Snapshot::new(domain.root().join("table.snapshot"));
         let (table, slots, recovered_from_table, recovered_from_snapshot) =
@@ -165,6 +171,7 @@ impl Daemon {
                 writer,
                 stuck,
                 triggers: HashMap::new(),
+                journal,
                 node,
                 snapshot,
                 dirty: false,
@@ -274,6 +281,10 @@ fn serve(
                 CallbackProgression::Continue
             }
         });
+        // Last: the writer and the key's readers are on their way before the journal costs anything.
+        if let Some(slot) = fire {
+            state.journal.publish(&state.slots[slot]);
+        }
     }
     Ok(())
 }

@@ -283,6 +283,28 @@ impl<'s, P: PayloadType> PayloadReader<'s, P> {
         }
     }
 
+    /// Hands every sample received since the last call to `each`, in the order the channel delivers them (writer
+    /// by writer, each writer's in the order it published), and lets each go at once; returns how many. For a
+    /// reader that must see every accepted write rather than the newest — a recorder, which matches each sample
+    /// to the journalled write that names it ([`crate::daemon::journal`]): whether a sample was accepted is not
+    /// known here. Samples kept by [`latest`](Self::latest) come first; a reader uses one or the other.
+    pub fn receive_each(&mut self, mut each: impl FnMut(&P::Header, &[P::Elem])) -> Result<usize> {
+        let mut n = 0;
+        for s in self.newer.drain(..) {
+            each(s.user_header(), s.payload());
+            n += 1;
+        }
+        while let Some(s) = self
+            .subscriber
+            .receive()
+            .map_err(ipc(format!("receive a sample of {}", self.channel.key)))?
+        {
+            each(s.user_header(), s.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Makes the entry's current sample `current`; its entry header if the entry is valid and that sample is in
     /// hand.
     fn advance(&mut self) -> Result<Option<EntryHeader>> {
