@@ -1,7 +1,8 @@
 //! `bb record`, `bb play` and `bb info` with the real daemon: a recording played into a fresh domain and
-//! recorded there again holds the same entries (keys, values, order, priorities, validities); bad recordings,
-//! a key of the wrong type and a full disk are clear errors, and what was recorded before the disk filled stays
-//! readable.
+//! recorded there again holds the same entries (keys, values, order, priorities, validities); a recorder held
+//! off the CPU still records every accepted write (and no refused one), and counts, key by key, what outlasted
+//! its queues; bad recordings, a key of the wrong type and a full disk are clear errors, and what was recorded
+//! before the disk filled stays readable.
 
 use std::path::Path;
 use std::time::Duration;
@@ -36,9 +37,8 @@ fn stop_recorder(mut p: Proc, log: &Path) -> serde_json::Value {
     serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("no summary ({e}):\n{out}\n{log}"))
 }
 
-/// `bb info --entries` in the order the daemon accepted them (a key first written while recording is found at
-/// the recorder's next look at the table, so the file may hold it a little late), without what a replay changes
-/// (the writer, sequence numbers, times).
+/// `bb info --entries` in the order the daemon accepted them (the order of the file, which a sort by time
+/// keeps), without what a replay changes (the writer, sequence numbers, times).
 fn entries(td: &TestDomain, file: &Path) -> Vec<serde_json::Value> {
     let out = td.bb(&["info", "--entries", path(file)]).ok();
     let mut all: Vec<serde_json::Value> = out
@@ -173,6 +173,118 @@ fn a_recording_played_into_a_fresh_domain_records_the_same_entries() {
         assert_eq!(d.terminate(Duration::from_secs(10)), Some(0));
         td.assert_nothing_left();
     }
+}
+
+/// `bb info --entries` of one key, in file order.
+fn entries_of(td: &TestDomain, file: &Path, key: &str) -> Vec<serde_json::Value> {
+    let out = td.bb(&["info", "--entries", path(file)]).ok();
+    out.stdout
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a JSON line"))
+        .filter(|v| v["key"] == key)
+        .collect()
+}
+
+#[test]
+fn a_recorder_held_off_the_cpu_records_every_accepted_write_and_counts_what_its_queues_lost() {
+    let work = tempfile::tempdir().expect("temp dir");
+    let td = TestDomain::new("reclate");
+    let mut daemon = td.start_daemon();
+    let a = td.client("a");
+    let b = td.client("b");
+    let mut features_a = a.payload_writer::<Features>("features").expect("writer a");
+    let mut features_b = b.payload_writer::<Features>("features").expect("writer b");
+    let values = vec![0.25f32; 384];
+    let feature = |writer: &mut blackboard::PayloadWriter<'_, Features>, n: u64, priority: f64| {
+        let header = FeatureHeader::new(384, n, shared::clock::now_ns(), "test-model");
+        let options = WriteOptions {
+            validity: Some(30.0),
+            priority,
+        };
+        writer
+            .write_slice(header, &values, options)
+            .unwrap()
+            .accepted()
+    };
+    let count = |from: i64, to: i64| {
+        for i in from..to {
+            assert!(a.write("probe/count", i).unwrap().accepted());
+        }
+    };
+
+    // Held off the CPU (SIGSTOP) for far longer than a frame's period while 300 small values are written, and 3
+    // feature vectors (the channel's queue holds 4) with a refused one among them, published all the same.
+    let file = work.path().join("late.mcap");
+    let log = work.path().join("late.log");
+    let recorder = start_recorder(&td, &["-o", path(&file), "--json"], &log);
+    recorder.signal(libc::SIGSTOP);
+    count(0, 300);
+    assert!(feature(&mut features_a, 1, 1.0));
+    assert!(
+        !feature(&mut features_b, 2, 0.5),
+        "b's write should be refused"
+    );
+    assert!(feature(&mut features_a, 3, 1.0));
+    assert!(feature(&mut features_a, 4, 1.0));
+    std::thread::sleep(Duration::from_millis(200));
+    recorder.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    let summary = stop_recorder(recorder, &log);
+    assert_eq!(summary["missed"], 0, "{summary}");
+    assert_eq!(summary["keys"]["probe/count"]["entries"], 300, "{summary}");
+    assert_eq!(summary["keys"]["features"]["entries"], 3, "{summary}");
+    let counts: Vec<String> = entries_of(&td, &file, "probe/count")
+        .iter()
+        .map(|v| v["value"].as_str().expect("a value").to_owned())
+        .collect();
+    let expected: Vec<String> = (0..300).map(|i| i.to_string()).collect();
+    assert_eq!(counts, expected, "every write, in the order accepted");
+    for v in entries_of(&td, &file, "features") {
+        assert_eq!(
+            (&v["writer"], &v["priority"]),
+            (&"a".into(), &1.0.into()),
+            "{v}"
+        );
+    }
+
+    // Late by more than the queues hold: 1,100 small values (the journal holds 1,024), then 6 feature vectors
+    // (the channel's queue holds 4). What is lost is counted, key by key, and the recording says so.
+    let file = work.path().join("later.mcap");
+    let log = work.path().join("later.log");
+    let mut recorder = start_recorder(&td, &["-o", path(&file), "--json"], &log);
+    recorder.signal(libc::SIGSTOP);
+    count(300, 1400);
+    for n in 5..11 {
+        assert!(feature(&mut features_a, n, 1.0));
+    }
+    recorder.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(500));
+    recorder.signal(libc::SIGINT);
+    let (code, out) = recorder.finish(Duration::from_secs(20));
+    let log = std::fs::read_to_string(&log).unwrap_or_default();
+    assert_eq!(
+        code,
+        Some(4),
+        "a recording that missed writes exits 4:\n{out}\n{log}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(out.trim()).expect("a summary");
+    for (key, written) in [("probe/count", 1100), ("features", 6)] {
+        let k = &summary["keys"][key];
+        let (recorded, missed) = (
+            k["entries"].as_u64().unwrap(),
+            k["missed"].as_u64().unwrap(),
+        );
+        assert_eq!(recorded + missed, written, "{key}: {summary}");
+        assert!(missed > 0, "{key}: {summary}");
+        assert_eq!(entries_of(&td, &file, key).len() as u64, recorded, "{key}");
+    }
+    assert!(log.contains("left the daemon's journal"), "{log}");
+    assert!(log.contains("left the channel's queue"), "{log}");
+
+    drop((features_a, features_b));
+    drop((a, b));
+    assert_eq!(daemon.terminate(Duration::from_secs(10)), Some(0));
+    td.assert_nothing_left();
 }
 
 #[test]

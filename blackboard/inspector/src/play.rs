@@ -162,8 +162,9 @@ fn play_once<'s>(
     }
 }
 
-/// How far a message may come after one accepted later: the recorder finds a key first written while it records
-/// at its next look at the table (every 200 ms), and writes that key's first entry then.
+/// How far a message may come after one accepted later. `bb record` writes in the order the daemon accepted the
+/// writes (its journal's); recorders before the journal found a key first written while they recorded at their
+/// next look at the table (every 200 ms), and wrote that key's first entry then.
 const REORDER_NS: u64 = 500_000_000;
 
 /// Messages read ahead, handed out in the order the daemon accepted them.

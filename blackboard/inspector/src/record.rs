@@ -1,9 +1,16 @@
-//! `bb record`: one more reader of the blackboard. It wakes on the triggers of the keys it records, reads each
-//! accepted write with its header from the table (and a payload's sample from its channel) and appends it to
-//! an MCAP file. It never writes to the blackboard and never holds a writer up: its payload subscribers sit in
-//! the channels' bounded queues like any reader's. A write it did not see — the entry's sequence number moved
-//! on by more than one between two reads, or the sample was gone — is counted and reported as missed, at once
-//! and in the summary, never skipped silently.
+//! `bb record`: one more reader of the blackboard. It reads the daemon's journal of accepted writes
+//! (`blackboard::daemon::journal`) — every write, in the order the daemon accepted it, with the header it was
+//! stamped with — takes each payload's sample from the key's channel by the (origin, seq) that header names,
+//! and appends them to an MCAP file, which a thread of its own compresses and writes so that neither a chunk
+//! nor the disk makes the recorder late. It wakes on the triggers of the keys it records.
+//!
+//! It never writes to the blackboard and never holds a writer up: the journal and the payload channels are
+//! bounded queues that overflow, oldest first. A write it could not recover — its sample gone from the
+//! channel's queue, its journal entry gone, a key's channel not yet subscribed — is counted as missed and
+//! reported, at once and in the summary, never skipped silently.
+
+mod file;
+mod tracked;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -12,13 +19,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use blackboard::{Flow, PayloadReader, Space, Waiter, Wake};
-use shared::payload::{Audio, Features, Frame};
-use shared::value::{Value, ValueKind};
-use shared::{keys, EntryHeader, EntrySlot};
+use blackboard::daemon::journal::JournalReader;
+use blackboard::{Flow, Space, Trigger, Waiter, Wake};
+use shared::{clock, keys, EntrySlot};
 
-use crate::entry::{Content, Payload, Record, Recorded, Stamp};
 use crate::mcap_file::{Compression, RecordingWriter};
+use file::{FileThread, Written};
+use tracked::Tracked;
 
 /// What `bb record` was asked.
 #[derive(clap::Args, Debug)]
@@ -45,57 +52,55 @@ pub struct Options {
 /// Exit status of a recording that missed entries (it is complete and readable, but not every write is in it).
 pub const MISSED_EXIT: u8 = 4;
 
-/// How often the recorder looks for new keys, the clock and the file size, and at most how long an entry
-/// waits in memory before it is in the file.
+/// How often the recorder looks at the clock and the file size even when no trigger wakes it, and at most how
+/// long a journalled write waits to be read then.
 const TICK: Duration = Duration::from_millis(200);
 /// How often the current chunk is handed to the file: what a killed recorder can lose.
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
-/// Where a key's values come from.
-enum Source<'s> {
-    /// The table slot itself.
-    Small,
-    Frame(PayloadReader<'s, Frame>),
-    Features(PayloadReader<'s, Features>),
-    Audio(PayloadReader<'s, Audio>),
+/// How late the recorder read each write: from the daemon's acceptance to its journal entry in the recorder's
+/// hand. A payload's sample is lost once the recorder is later than the key's channel queue lasts (4 samples:
+/// 130 ms of a camera at 30 fps), so this says how much margin a run had.
+struct Lateness {
+    /// Writes per millisecond of lateness; the last bucket holds everything later.
+    per_ms: Vec<u64>,
+    max_ns: u64,
 }
 
-impl<'s> Source<'s> {
-    fn for_kind(space: &'s Space, key: &str, kind: ValueKind) -> anyhow::Result<Self> {
-        Ok(match kind {
-            ValueKind::Frame => Self::Frame(space.payload_reader(key)?),
-            ValueKind::Features => Self::Features(space.payload_reader(key)?),
-            ValueKind::Audio => Self::Audio(space.payload_reader(key)?),
-            _ => Self::Small,
-        })
-    }
+/// Milliseconds of lateness told apart.
+const LATENESS_MS: usize = 10_000;
 
-    fn kind(&self) -> Option<ValueKind> {
-        match self {
-            Self::Small => None,
-            Self::Frame(_) => Some(ValueKind::Frame),
-            Self::Features(_) => Some(ValueKind::Features),
-            Self::Audio(_) => Some(ValueKind::Audio),
+impl Lateness {
+    fn new() -> Self {
+        Self {
+            per_ms: vec![0; LATENESS_MS + 1],
+            max_ns: 0,
         }
     }
-}
 
-/// One recorded key.
-struct Tracked<'s> {
-    key: String,
-    /// The entry's sequence number when it was last read.
-    seen: u64,
-    source: Source<'s>,
-    recorded: u64,
-    missed: u64,
-}
+    fn add(&mut self, ns: u64) {
+        let ms = (ns / 1_000_000).min(LATENESS_MS as u64) as usize;
+        self.per_ms[ms] += 1;
+        self.max_ns = self.max_ns.max(ns);
+    }
 
-/// What a recording did.
-#[derive(Default)]
-struct Totals {
-    recorded: u64,
-    missed: u64,
-    bytes: u64,
+    /// The `q` quantile in ms, at the top of its millisecond; 0 with nothing read.
+    fn quantile_ms(&self, q: f64) -> f64 {
+        let total: u64 = self.per_ms.iter().sum();
+        let rank = (q * total as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        for (ms, n) in self.per_ms.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                return ((ms + 1) as f64).min(self.max_ms());
+            }
+        }
+        0.0
+    }
+
+    fn max_ms(&self) -> f64 {
+        self.max_ns as f64 / 1e6
+    }
 }
 
 /// Why a recording ended.
@@ -105,13 +110,26 @@ enum End {
     MaxSize,
 }
 
+/// A recording in progress: where it reads, what it tracks, where it writes.
+struct Recording<'s, 'o> {
+    space: &'s Space,
+    options: &'o Options,
+    journal: JournalReader<'s>,
+    tracked: Vec<Tracked<'s>>,
+    file: FileThread,
+    missed: u64,
+    lateness: Lateness,
+    start: Instant,
+    last_flush: Instant,
+}
+
 /// Records until SIGINT/SIGTERM, the duration or the size; returns the exit status.
 pub fn record(space: &Space, options: &Options) -> anyhow::Result<u8> {
     for k in &options.keys {
         shared::KeyName::new(k)?;
     }
-    let file = File::create(&options.output)
-        .with_context(|| format!("create {}", options.output.display()))?;
+    let path = options.output.display();
+    let file = File::create(&options.output).with_context(|| format!("create {path}"))?;
     let session = BTreeMap::from([
         ("domain".to_owned(), space.domain().name().to_owned()),
         (
@@ -127,56 +145,74 @@ pub fn record(space: &Space, options: &Options) -> anyhow::Result<u8> {
             },
         ),
     ]);
-    let mut writer = RecordingWriter::new(
+    let writer = RecordingWriter::new(
         BufWriter::with_capacity(1 << 20, file),
         options.compression,
         session,
     )
-    .with_context(|| format!("start the recording {}", options.output.display()))?;
+    .with_context(|| format!("start the recording {path}"))?;
+    // The journal first: every write accepted from here on is in it, and the recording begins later still.
+    let journal = JournalReader::open(space)?;
     let mut tracked = Vec::new();
     for key in initial_keys(space, &options.keys) {
-        tracked.push(track(space, &key)?);
+        tracked.push(Tracked::new(space, &key, false)?);
     }
+    // The recording begins once every reader is in place: a write accepted while they were being made came
+    // before it, and no reader made later could have received its sample.
+    for t in &mut tracked {
+        t.begin(space);
+    }
+    let mut rec = Recording {
+        space,
+        options,
+        journal,
+        tracked,
+        file: FileThread::start(writer)?,
+        missed: 0,
+        lateness: Lateness::new(),
+        start: Instant::now(),
+        last_flush: Instant::now(),
+    };
     tracing::info!(
-        "recording {} into {} ({:?} chunks); Ctrl-C ends it",
+        "recording {} into {path} ({:?} chunks); Ctrl-C ends it",
         if options.keys.is_empty() {
             "every key".to_owned()
         } else {
             options.keys.join(", ")
         },
-        options.output.display(),
         options.compression
     );
-    let start = Instant::now();
-    let mut totals = Totals::default();
-    let outcome = run(
-        space,
-        options,
-        &mut tracked,
-        &mut writer,
-        &mut totals,
-        start,
-    );
-    let secs = start.elapsed().as_secs_f64();
-    let end = match outcome {
-        Ok(end) => end,
-        Err(e) => {
-            // Whatever reached the file is whole up to its last flushed chunk; the footer cannot be written.
-            drop(writer);
+    let outcome = run(&mut rec);
+    let secs = rec.start.elapsed().as_secs_f64();
+    let Recording {
+        tracked,
+        file,
+        missed,
+        lateness,
+        ..
+    } = rec;
+    let (written, done) = file.finish();
+    let end = match (outcome, done) {
+        (Ok(end), Ok(())) => end,
+        // The file's own failure (a full disk) is the cause when there is one.
+        (_, Err(e)) | (Err(e), Ok(())) => {
             return Err(e.context(format!(
                 "recording stopped after {} entries in {secs:.1} s; what was recorded before is readable \
-                 (`bb info {}`)",
-                totals.recorded,
-                options.output.display()
+                 (`bb info {path}`)",
+                written.entries
             )));
         }
     };
-    writer
-        .finish()
-        .with_context(|| format!("finish {}", options.output.display()))?;
     let bytes = std::fs::metadata(&options.output).map_or(0, |m| m.len());
-    report(options, &tracked, &totals, end, secs, bytes);
-    Ok(if totals.missed > 0 { MISSED_EXIT } else { 0 })
+    let summary = Summary {
+        written,
+        missed,
+        lateness: &lateness,
+        file_bytes: bytes,
+        secs,
+    };
+    report(options, &tracked, &summary, end);
+    Ok(if missed > 0 { MISSED_EXIT } else { 0 })
 }
 
 /// The keys recorded from the start: those asked for, or every key in the table and every system key.
@@ -197,286 +233,138 @@ fn initial_keys(space: &Space, asked: &[String]) -> Vec<String> {
     all
 }
 
-/// A key to record, every write of it from sequence 1 on (the keys there from the start begin where the
-/// recording begins instead: `run` sets their `seen` then).
-fn track<'s>(space: &'s Space, key: &str) -> anyhow::Result<Tracked<'s>> {
-    // The kind is the declaration's or, for an undeclared key, the one it holds now (fixed by its first write).
-    let kind = keys::spec(key)
-        .map(|s| s.kind)
-        .or_else(|| space.entry(key).map(|s| s.header.kind()))
-        .unwrap_or(ValueKind::Nothing);
-    Ok(Tracked {
-        key: key.to_owned(),
-        seen: 0,
-        source: Source::for_kind(space, key, kind)?,
-        recorded: 0,
-        missed: 0,
-    })
-}
-
-fn run<'s>(
-    space: &'s Space,
-    options: &Options,
-    tracked: &mut Vec<Tracked<'s>>,
-    writer: &mut RecordingWriter<BufWriter<File>>,
-    totals: &mut Totals,
-    start: Instant,
-) -> anyhow::Result<End> {
-    let mut last_flush = Instant::now();
-    let mut triggers = Vec::new();
-    let mut started = false;
+fn run(rec: &mut Recording<'_, '_>) -> anyhow::Result<End> {
+    let mut triggers: Vec<Trigger> = Vec::new();
     loop {
         // Triggers are kept from one waiter to the next; only a new key's is made.
-        for t in &tracked[triggers.len()..] {
-            triggers.push(space.trigger(&t.key)?);
-        }
-        if !started {
-            // The recording begins once every reader and trigger is in place: a write accepted while they were
-            // being made came before it, and no reader made later could have received it.
-            for t in tracked.iter_mut() {
-                t.seen = space.entry(&t.key).map_or(0, |s| s.header.seq);
-            }
-            started = true;
+        while triggers.len() < rec.tracked.len() {
+            triggers.push(rec.space.trigger(&rec.tracked[triggers.len()].key)?);
         }
         let mut waiter = Waiter::new();
         for t in triggers {
             waiter.add_trigger(t);
         }
         waiter.add_timer(TICK);
-        // Writes accepted while no trigger listened (before the first wait, or while the waiter was rebuilt for a
-        // new key) are in the table: take them now. Taking is by sequence number, so nothing is taken twice.
-        for t in tracked.iter_mut() {
-            take(space, t, writer, totals)?;
-        }
+        let keys = rec.tracked.len();
+        // Writes journalled while no trigger listened (before the first wait, or while the waiter was rebuilt for
+        // a new key) are read now.
+        rec.read_journal()?;
         let mut failure = None;
         let mut end = None;
-        let mut new_keys = Vec::new();
-        waiter.run(|wake| {
-            let step = match wake {
-                Wake::Trigger(i, _) => take(space, &mut tracked[i], writer, totals).map(|_| None),
-                Wake::Timer(_) => tick(space, options, tracked, writer, start, &mut last_flush)
-                    .map(|(e, keys)| {
-                        new_keys = keys;
-                        e
-                    }),
-            };
-            match step {
-                Ok(None) if new_keys.is_empty() => Flow::Continue,
-                Ok(e) => {
-                    end = e;
-                    Flow::Stop
+        if rec.tracked.len() == keys {
+            // Any wake reads the whole journal, whichever key's trigger it was.
+            waiter.run(|wake| {
+                let step = match wake {
+                    Wake::Trigger(..) => rec.read_journal().map(|()| None),
+                    Wake::Timer(_) => rec.tick().and_then(|e| rec.read_journal().map(|()| e)),
+                };
+                match step {
+                    Ok(None) if rec.tracked.len() == keys => Flow::Continue,
+                    Ok(e) => {
+                        end = e;
+                        Flow::Stop
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        Flow::Stop
+                    }
                 }
-                Err(e) => {
-                    failure = Some(e);
-                    Flow::Stop
-                }
-            }
-        })?;
+            })?;
+        }
         triggers = waiter.into_triggers();
         if let Some(e) = failure {
             return Err(e);
         }
-        if let Some(e) = end {
-            return Ok(e);
+        if rec.tracked.len() > keys && end.is_none() {
+            // A key first written now: its trigger joins the others.
+            continue;
         }
-        if new_keys.is_empty() {
-            // The wait ended on SIGINT or SIGTERM.
-            return Ok(End::Asked);
-        }
-        for key in new_keys {
-            tracing::info!("recording {key}, first written now");
-            // Its first writes came before its trigger was made: the current one is taken from the table with
-            // the others, any earlier one counted as missed.
-            tracked.push(track(space, &key)?);
-        }
+        // What was accepted up to the end is in the recording.
+        rec.read_journal()?;
+        // The wait ends without an end of its own on SIGINT or SIGTERM.
+        return Ok(end.unwrap_or(End::Asked));
     }
 }
 
-/// The periodic chores: the end conditions, the flush, keys written for the first time.
-fn tick(
-    space: &Space,
-    options: &Options,
-    tracked: &[Tracked<'_>],
-    writer: &mut RecordingWriter<BufWriter<File>>,
-    start: Instant,
-    last_flush: &mut Instant,
-) -> anyhow::Result<(Option<End>, Vec<String>)> {
-    if options
-        .duration
-        .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
-    {
-        return Ok((Some(End::Duration), Vec::new()));
-    }
-    if last_flush.elapsed() >= FLUSH_EVERY {
-        writer.flush().context("write the recording")?;
-        *last_flush = Instant::now();
-    }
-    if let Some(max) = options.max_size {
-        let size = std::fs::metadata(&options.output).map_or(0, |m| m.len());
-        if size >= max {
-            return Ok((Some(End::MaxSize), Vec::new()));
+impl<'s> Recording<'s, '_> {
+    /// Records every write journalled since the last read.
+    fn read_journal(&mut self) -> anyhow::Result<()> {
+        while let Some(slot) = self.journal.receive()? {
+            self.take(&slot)?;
         }
+        Ok(())
     }
-    let mut new_keys = Vec::new();
-    if options.keys.is_empty() {
-        for slot in space.list() {
-            let key = slot.key.as_str();
-            if !tracked.iter().any(|t| t.key == key) {
-                new_keys.push(key.to_owned());
+
+    /// Records one journalled write if its key is recorded, tracking a key first written now.
+    fn take(&mut self, slot: &EntrySlot) -> anyhow::Result<()> {
+        let key = slot.key.as_str();
+        let i = match self.tracked.iter().position(|t| t.key == key) {
+            Some(i) => i,
+            None if self.options.keys.is_empty() => {
+                tracing::info!("recording {key}, first written now");
+                self.tracked.push(Tracked::new(self.space, key, true)?);
+                self.tracked.len() - 1
+            }
+            None => return Ok(()),
+        };
+        self.lateness
+            .add(clock::now_ns().saturating_sub(slot.header.written_ns));
+        if let Some(record) = self.tracked[i].take(self.space, slot, &mut self.missed)? {
+            self.file.write(record)?;
+        }
+        Ok(())
+    }
+
+    /// The periodic chores: the end conditions, the flush.
+    fn tick(&mut self) -> anyhow::Result<Option<End>> {
+        if self
+            .options
+            .duration
+            .is_some_and(|d| self.start.elapsed().as_secs_f64() >= d)
+        {
+            return Ok(Some(End::Duration));
+        }
+        if self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.file.flush()?;
+            self.last_flush = Instant::now();
+        }
+        if let Some(max) = self.options.max_size {
+            let size = std::fs::metadata(&self.options.output).map_or(0, |m| m.len());
+            if size >= max {
+                return Ok(Some(End::MaxSize));
             }
         }
-    }
-    Ok((None, new_keys))
-}
-
-/// Reads the key's entry and records it if it is a write not yet recorded.
-fn take<'s>(
-    space: &'s Space,
-    t: &mut Tracked<'s>,
-    writer: &mut RecordingWriter<BufWriter<File>>,
-    totals: &mut Totals,
-) -> anyhow::Result<()> {
-    let Some(slot) = space.entry(&t.key) else {
-        return Ok(());
-    };
-    if slot.header.seq <= t.seen {
-        return Ok(());
-    }
-    let kind = slot.header.kind();
-    if kind.is_payload() && t.source.kind() != Some(kind) {
-        // An undeclared key that turned out to hold payloads: its channel is subscribed from now on, so this
-        // sample was published before the recorder could receive it.
-        t.source = Source::for_kind(space, &t.key, kind)?;
-        miss(
-            t,
-            totals,
-            slot.header.seq,
-            1,
-            "its channel was not yet subscribed",
-        );
-        return Ok(());
-    }
-    let (header, content) = match read_content(&mut t.source, &slot, kind)? {
-        Some(got) => got,
-        None => {
-            miss(
-                t,
-                totals,
-                slot.header.seq,
-                slot.header.seq - t.seen,
-                "its sample was gone",
-            );
-            return Ok(());
-        }
-    };
-    let gap = header.seq.saturating_sub(t.seen).saturating_sub(1);
-    if gap > 0 {
-        miss(t, totals, header.seq - 1, gap, "the recorder fell behind");
-    }
-    t.seen = header.seq;
-    let record = Record {
-        key: t.key.clone(),
-        stamp: stamp(&header),
-        content,
-    };
-    totals.bytes += writer.write(&record).context("write the recording")? as u64;
-    t.recorded += 1;
-    totals.recorded += 1;
-    Ok(())
-}
-
-/// Counts `n` writes of `t` up to sequence `last` as missed, loudly.
-fn miss(t: &mut Tracked<'_>, totals: &mut Totals, last: u64, n: u64, why: &str) {
-    t.missed += n;
-    totals.missed += n;
-    t.seen = t.seen.max(last);
-    tracing::warn!(
-        "missed {n} write(s) of {} (up to seq {last}): {why}; {} missed so far",
-        t.key,
-        totals.missed
-    );
-}
-
-/// The header that made the recorded value current, and the value; `None` when a payload's sample is not in
-/// hand any more.
-fn read_content(
-    source: &mut Source<'_>,
-    slot: &EntrySlot,
-    kind: ValueKind,
-) -> anyhow::Result<Option<(EntryHeader, Content)>> {
-    if kind == ValueKind::Nothing {
-        return Ok(Some((slot.header, Content::Nothing)));
-    }
-    if !kind.is_payload() {
-        let value = Value::decode(kind, &slot.value).with_context(|| {
-            format!(
-                "entry {:?} holds bytes that are not a {}",
-                slot.key.as_str(),
-                kind.name()
-            )
-        })?;
-        return Ok(Some((slot.header, Content::Small(value))));
-    }
-    // The reader hands out the entry's current sample with the header that made it current, which may be a
-    // write newer than `slot`: the gap is counted from that header.
-    match source {
-        Source::Small => Ok(None),
-        Source::Frame(r) => take_sample(r, Content::Frame),
-        Source::Features(r) => take_sample(r, Content::Features),
-        Source::Audio(r) => take_sample(r, Content::Audio),
+        Ok(None)
     }
 }
 
-/// The channel's current sample with the header of the write that made it current; `None` when there is none,
-/// or when its header does not describe its data (no value to record).
-fn take_sample<P: Recorded>(
-    reader: &mut PayloadReader<'_, P>,
-    content: fn(Payload<P>) -> Content,
-) -> anyhow::Result<Option<(EntryHeader, Content)>> {
-    Ok(reader.last_accepted()?.and_then(|v| {
-        P::check(v.header(), v.data().len()).ok()?;
-        Some((
-            *v.entry(),
-            content(Payload::of_sample(v.header(), v.data())),
-        ))
-    }))
-}
-
-fn stamp(h: &EntryHeader) -> Stamp {
-    Stamp {
-        seq: h.seq,
-        written_ns: h.written_ns,
-        validity_ns: if h.expires_ns == 0 {
-            0
-        } else {
-            h.expires_ns.saturating_sub(h.written_ns).max(1)
-        },
-        priority: h.priority,
-        writer: h.writer_name.as_str().to_owned(),
-        writer_pid: h.writer_pid,
-    }
-}
-
-fn report(
-    options: &Options,
-    tracked: &[Tracked<'_>],
-    totals: &Totals,
-    end: End,
+/// What a finished recording did.
+struct Summary<'a> {
+    written: Written,
+    missed: u64,
+    lateness: &'a Lateness,
+    file_bytes: u64,
     secs: f64,
-    bytes: u64,
-) {
+}
+
+fn report(options: &Options, tracked: &[Tracked<'_>], s: &Summary<'_>, end: End) {
     let why = match end {
         End::Asked => "stopped",
         End::Duration => "duration reached",
         End::MaxSize => "size limit reached",
     };
-    if totals.missed > 0 {
+    if s.missed > 0 {
         tracing::warn!(
             "{} write(s) were missed: the recording is not every accepted write",
-            totals.missed
+            s.missed
         );
     }
     let path = options.output.display();
+    let (p50, p99, max) = (
+        s.lateness.quantile_ms(0.5),
+        s.lateness.quantile_ms(0.99),
+        s.lateness.max_ms(),
+    );
     if options.json {
         let keys: serde_json::Map<String, serde_json::Value> = tracked
             .iter()
@@ -492,22 +380,45 @@ fn report(
             "{}",
             serde_json::json!({
                 "file": path.to_string(),
-                "entries": totals.recorded,
-                "missed": totals.missed,
-                "message_bytes": totals.bytes,
-                "file_bytes": bytes,
-                "seconds": secs,
+                "entries": s.written.entries,
+                "missed": s.missed,
+                "message_bytes": s.written.bytes,
+                "file_bytes": s.file_bytes,
+                "seconds": s.secs,
                 "end": why,
+                "late_ms": {"p50": p50, "p99": p99, "max": max},
                 "keys": keys,
             })
         );
     } else {
         println!(
-            "recorded {} entries of {} keys in {secs:.1} s into {path} ({:.1} MB; {why}); {} missed",
-            totals.recorded,
+            "recorded {} entries of {} keys in {:.1} s into {path} ({:.1} MB; {why}); {} missed; writes read \
+             {p99:.0} ms after acceptance at p99, {max:.0} ms at most",
+            s.written.entries,
             tracked.iter().filter(|t| t.recorded > 0).count(),
-            bytes as f64 / 1e6,
-            totals.missed
+            s.secs,
+            s.file_bytes as f64 / 1e6,
+            s.missed
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lateness_quantiles_are_the_top_of_their_millisecond_never_above_the_maximum() {
+        let mut l = Lateness::new();
+        assert_eq!(l.quantile_ms(0.5), 0.0);
+        for ns in [200_000, 300_000, 1_500_000, 40_000_000] {
+            l.add(ns);
+        }
+        assert_eq!(l.quantile_ms(0.5), 1.0);
+        assert_eq!(l.quantile_ms(0.75), 2.0);
+        assert_eq!(l.quantile_ms(1.0), 40.0);
+        assert_eq!(l.max_ms(), 40.0);
+        l.add(u64::MAX);
+        assert_eq!(l.per_ms[LATENESS_MS], 1);
     }
 }
