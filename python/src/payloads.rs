@@ -22,6 +22,7 @@ use shared::{clock, keys, ValueKind};
 use crate::errors::{bad, OrPy};
 use crate::held::{Held, OnThread, Returns};
 use crate::space::{options_of, outcome, PySpace};
+use crate::wait::without_gil;
 
 type Readers<P> = HashMap<String, PayloadReader<'static, P>>;
 type Writers<P> = HashMap<String, PayloadWriter<'static, P>>;
@@ -92,6 +93,10 @@ fn reader<'m, P: PayloadType>(
 }
 
 /// Publishes `src` with `header` through `writer` (one copy, into the loaned sample) and returns the verdict.
+///
+/// The wait for the daemon's verdict runs without the GIL, like every other wait, so other Python threads (a
+/// capture thread, a model's) run meanwhile. The copy runs with it: no Python thread can write into the array
+/// while it is copied.
 fn publish<P: PayloadType>(
     py: Python<'_>,
     writer: &mut PayloadWriter<'static, P>,
@@ -104,14 +109,15 @@ where
 {
     let readonly = src.try_readonly().map_err(|e| bad(e.to_string()))?;
     let src = readonly.as_array();
-    let verdict = writer
-        .write_with(src.len(), options, |h, elems| {
+    let verdict = without_gil(py, || {
+        writer.write_with(src.len(), options, |h, elems| {
             let tag = *P::tag(h);
             *h = header;
             *P::tag_mut(h) = tag;
-            fill_from(elems, &src);
+            Python::attach(|_| fill_from(elems, &src));
         })
-        .or_py()?;
+    })
+    .or_py()?;
     outcome(py, verdict)
 }
 

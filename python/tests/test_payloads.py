@@ -3,14 +3,18 @@ array's address in the camera's shared memory), Python's features naming an obje
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+
+import whatisthis
 
 from conftest import binary, wait_until
 
@@ -83,6 +87,37 @@ def test_a_frame_dropped_on_another_thread_gives_its_sample_back(domain, monkeyp
             del frame
             assert pool.submit(work, box).result() == i * 48 * 64 * 3
     assert unraisable == []
+
+
+def test_a_payload_write_waits_for_its_verdict_without_the_gil(domain):
+    # The daemon stopped, a write waits its whole request timeout for a verdict: another Python thread runs
+    # meanwhile (with the GIL held through the wait it would not run once).
+    daemon = domain.start_daemon()
+    space = whatisthis.Space("gil", domain=domain.name, wait=10, request_timeout=0.5)
+    frame = np.zeros((120, 160, 3), np.uint8)
+    assert space.write_frame(frame, key="gil-frame")
+    runs = [0]
+    done = threading.Event()
+
+    def other_thread():
+        while not done.is_set():
+            runs[0] += 1
+            time.sleep(0.001)
+
+    worker = threading.Thread(target=other_thread)
+    worker.start()
+    os.kill(daemon.pid, signal.SIGSTOP)
+    try:
+        before = runs[0]
+        with pytest.raises(whatisthis.DaemonUnavailable):
+            space.write_frame(frame, key="gil-frame")
+        during = runs[0] - before
+    finally:
+        os.kill(daemon.pid, signal.SIGCONT)
+        done.set()
+        worker.join()
+    assert during >= 20, f"the other thread ran {during} times during a 0.5 s wait for the verdict"
+    assert space.write_frame(frame, key="gil-frame"), "the daemon answers again"
 
 
 def random_view(rng, base, noise):
