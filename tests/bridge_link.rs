@@ -290,7 +290,8 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
             .unwrap_or_else(|e| panic!("bb list --json: {e}: {out:?}"))
     };
     let writer = |l: &serde_json::Value, key: &str| -> String {
-        l.as_array()
+        l["entries"]
+            .as_array()
             .and_then(|a| a.iter().find(|e| e["key"] == key))
             .and_then(|e| e["writer"].as_str())
             .unwrap_or_default()
@@ -445,7 +446,13 @@ fn what_a_peer_sends_wrong_is_dropped_with_a_reason_and_nothing_is_written() {
     let mut bridge = td.spawn_logged("bridge", &["--settings", &path(&file)], &log);
     let peer = rogue(port);
     let features_ke = format!("{link}/features");
-    let put = |ke: &str, bytes: Vec<u8>| peer.put(ke, bytes).wait().expect("put");
+    // Blocking, so a large message is sent whole rather than dropped by the rogue's own queue.
+    let put = |ke: &str, bytes: Vec<u8>| {
+        peer.put(ke, bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .expect("put")
+    };
     let wait_said = |what: &str| {
         assert!(
             wait_for_log(&log, what, Duration::from_secs(20)),
@@ -523,7 +530,12 @@ fn what_a_peer_sends_wrong_is_dropped_with_a_reason_and_nothing_is_written() {
         );
     }
     assert!(bridge.alive(), "the bridge died:\n{}", tail(&log));
-    // A good message after all that is written, by the bridge on behalf of its origin.
+    // A good message after all that is written, by the bridge on behalf of its origin. Made now: the one above
+    // is older than its validity, and the bridge drops a write whose validity ran out on the way.
+    let good = bridge::encode(
+        &features_envelope("features", Body::Features { meta }),
+        bytemuck::cast_slice(&floats),
+    );
     put(&features_ke, good);
     let start = Instant::now();
     while features_valid(&space).is_none() {

@@ -205,17 +205,16 @@ fn measure(
     };
     let frames_args = subscribe("camera", "captured");
     let features_args = subscribe("features", "features");
-    let as_strs = |v: &[String]| v.iter().map(String::as_str).collect::<Vec<_>>();
     // Frames are read where they arrive (B), features where they arrive (A).
     let (frame_reader, feature_reader) = if bridged {
         (
-            b.start("frames", "stress", &as_strs(&frames_args))?,
-            a.start("features reader", "stress", &as_strs(&features_args))?,
+            b.start("frames", "stress", &strs(&frames_args))?,
+            a.start("features reader", "stress", &strs(&features_args))?,
         )
     } else {
         (
-            a.start("frames", "stress", &as_strs(&frames_args))?,
-            a.start("features reader", "stress", &as_strs(&features_args))?,
+            a.start("frames", "stress", &strs(&frames_args))?,
+            a.start("features reader", "stress", &strs(&features_args))?,
         )
     };
     let cpu = if bridged {
@@ -258,6 +257,10 @@ fn measure(
         }
     }
     Ok(())
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
 }
 
 /// A TCP port nobody listens on now.
