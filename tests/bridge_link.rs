@@ -132,8 +132,14 @@ fn dialogue(space: &blackboard::Space) -> (u64, String) {
     (seq, replied)
 }
 
-/// Asks "What is this?" as the transcriber would and waits for the controller's reply.
-fn ask(space: &blackboard::Space) -> String {
+/// How many times `speaking` was written.
+fn said(space: &blackboard::Space) -> u64 {
+    space.entry(keys::SPEAKING).map_or(0, |e| e.header.seq)
+}
+
+/// Asks "What is this?" as the transcriber would and waits for the controller's reply; with it, how many times
+/// `speaking` had been written before the question.
+fn ask(space: &blackboard::Space) -> (String, u64) {
     // Never over the robot's own voice: the controller answers one thing at a time.
     let start = Instant::now();
     while matches!(space.read(keys::SPEAKING), Ok(Some(Value::Bool(true)))) {
@@ -144,6 +150,7 @@ fn ask(space: &blackboard::Space) -> String {
         std::thread::sleep(Duration::from_millis(50));
     }
     let (before, _) = dialogue(space);
+    let speaking = said(space);
     let written = space
         .with(keys::validity(keys::TEXT), 1.0)
         .write(keys::TEXT, "What is this?")
@@ -153,7 +160,7 @@ fn ask(space: &blackboard::Space) -> String {
     loop {
         let (seq, replied) = dialogue(space);
         if seq > before && !replied.is_empty() {
-            return replied;
+            return (replied, speaking);
         }
         assert!(
             start.elapsed() < Duration::from_secs(10),
@@ -254,7 +261,7 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
     let mut sources: Vec<Proc> = vec![
         a.td.spawn_logged(
             "camera",
-            &["--source", &images, "--hold", &hold, "--fps", "10"],
+            &["--source", &images, "--hold", &hold, "--fps", "5"],
             &log("camera"),
         ),
         a.td.spawn_logged(
@@ -321,13 +328,23 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let expired_after = cut.elapsed();
+    let blind = ask(&space);
     assert_eq!(
-        ask(&space),
-        "I cannot see anything.",
+        blind.0, "I cannot see anything.",
         "a stale name while the link is cut"
     );
 
-    // Restored.
+    // Restored, once the robot has said so: the reply is written before it is spoken, and the controller takes
+    // the next question only after its voice and the guard after it (that time is not the link's).
+    let spoken = Instant::now();
+    while said(&space) < blind.1 + 2 {
+        assert!(
+            spoken.elapsed() < Duration::from_secs(20),
+            "the robot never finished its reply"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(700));
     let out = b.supervisor(&["restart", "bridge"]);
     assert_eq!(out.code, Some(0), "{out:?}");
     let restored = Instant::now();
@@ -341,7 +358,7 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let back_after = restored.elapsed();
-    let reply = ask(&space);
+    let (reply, _) = ask(&space);
     assert!(
         reply.starts_with("This is a"),
         "after the link came back: {reply:?}"
@@ -354,8 +371,8 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
         answered_after.as_secs_f64() * 1e3
     );
     assert!(
-        answered_after < Duration::from_secs(4),
-        "{answered_after:?}"
+        answered_after < Duration::from_secs(2),
+        "the dialogue took {answered_after:?} to recover"
     );
 
     drop(space);
