@@ -232,7 +232,7 @@ fn check(e: &Envelope, body: &[u8]) -> Result<(), WireError> {
         }
     }
     let elements = |size: usize| -> Result<usize, WireError> {
-        if body.len() % size != 0 {
+        if !body.len().is_multiple_of(size) {
             return Err(body_err(format!(
                 "{} bytes are not a whole number of {size}-byte elements",
                 body.len()

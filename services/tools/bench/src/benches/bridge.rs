@@ -337,15 +337,15 @@ fn summarise(
             Case::Jpeg => "JPEG",
         };
         run.figures
-            .push(Figure::plain(&format!("frame A→B p50, {name}"), f50, "ms"));
+            .push(Figure::plain(format!("frame A→B p50, {name}"), f50, "ms"));
         run.figures.push(Figure::plain(
-            &format!("features B→A p50, {name}"),
+            format!("features B→A p50, {name}"),
             v50,
             "ms",
         ));
         if *case != Case::OneDomain {
             run.figures.push(Figure::plain(
-                &format!("camera bandwidth, {name}"),
+                format!("camera bandwidth, {name}"),
                 mean(&m.camera_bps) / 1e6,
                 "MB/s",
             ));
