@@ -266,6 +266,10 @@ fn serve(
         let req = *active.payload();
         let (verdict, fire) = state.decide(&req, clock::now_ns());
         if let Some(slot) = fire {
+            // Journalled before the trigger: a reader the trigger wakes finds the write in the journal. (After
+            // it, a woken recorder that took the daemon's CPU read the journal before the write was in it, and
+            // got it a frame late.)
+            state.journal.publish(&state.slots[slot]);
             state.fire(slot);
         }
         if let Err(e) = active.send_copy(verdict) {
@@ -281,10 +285,6 @@ fn serve(
                 CallbackProgression::Continue
             }
         });
-        // Last: the writer and the key's readers are on their way before the journal costs anything.
-        if let Some(slot) = fire {
-            state.journal.publish(&state.slots[slot]);
-        }
     }
     Ok(())
 }

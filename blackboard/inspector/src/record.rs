@@ -25,7 +25,7 @@ use shared::{clock, keys, EntrySlot};
 
 use crate::mcap_file::{Compression, RecordingWriter};
 use file::{FileThread, Written};
-use tracked::Tracked;
+use tracked::{Taken, Tracked};
 
 /// What `bb record` was asked.
 #[derive(clap::Args, Debug)]
@@ -154,11 +154,14 @@ pub fn record(space: &Space, options: &Options) -> anyhow::Result<u8> {
     // The journal first: every write accepted from here on is in it, and the recording begins later still.
     let journal = JournalReader::open(space)?;
     let mut tracked = Vec::new();
+    let mut triggers = Vec::new();
     for key in initial_keys(space, &options.keys) {
         tracked.push(Tracked::new(space, &key, false)?);
+        triggers.push(space.trigger(&key)?);
     }
-    // The recording begins once every reader is in place: a write accepted while they were being made came
-    // before it, and no reader made later could have received its sample.
+    // The recording begins once every reader and trigger is in place: a write accepted while they were being
+    // made came before it, and no reader made later could have received its sample. (Begun before the triggers
+    // were made, the recorder started tens of milliseconds behind the cameras' queues.)
     for t in &mut tracked {
         t.begin(space);
     }
@@ -182,7 +185,7 @@ pub fn record(space: &Space, options: &Options) -> anyhow::Result<u8> {
         },
         options.compression
     );
-    let outcome = run(&mut rec);
+    let outcome = run(&mut rec, triggers);
     let secs = rec.start.elapsed().as_secs_f64();
     let Recording {
         tracked,
@@ -233,8 +236,8 @@ fn initial_keys(space: &Space, asked: &[String]) -> Vec<String> {
     all
 }
 
-fn run(rec: &mut Recording<'_, '_>) -> anyhow::Result<End> {
-    let mut triggers: Vec<Trigger> = Vec::new();
+/// Records until the end; `triggers` are those of the keys tracked so far, in their order.
+fn run(rec: &mut Recording<'_, '_>, mut triggers: Vec<Trigger>) -> anyhow::Result<End> {
     loop {
         // Triggers are kept from one waiter to the next; only a new key's is made.
         while triggers.len() < rec.tracked.len() {
@@ -307,10 +310,14 @@ impl<'s> Recording<'s, '_> {
             }
             None => return Ok(()),
         };
-        self.lateness
-            .add(clock::now_ns().saturating_sub(slot.header.written_ns));
-        if let Some(record) = self.tracked[i].take(self.space, slot, &mut self.missed)? {
-            self.file.write(record)?;
+        let late = clock::now_ns().saturating_sub(slot.header.written_ns);
+        match self.tracked[i].take(self.space, slot, &mut self.missed)? {
+            Taken::Before => {}
+            Taken::Record(record) => {
+                self.lateness.add(late);
+                self.file.write(record)?;
+            }
+            Taken::Missed => self.lateness.add(late),
         }
         Ok(())
     }

@@ -6,10 +6,12 @@
 //! reader that must see every write — `bb record` — reads the journal instead, and finds a payload's sample in
 //! its channel by the (origin, seq) the header names. Refused writes are never in it.
 //!
-//! It must cost the other clients nothing: the daemon publishes only while a journal reader is connected (one
-//! load from shared memory otherwise), after the writer's verdict and the key's trigger are out, and a reader's
-//! queue overflows oldest first rather than hold the daemon up. A reader that falls further behind than
-//! [`JOURNAL_DEPTH`] writes finds the key's sequence numbers skip, and says so.
+//! An accepted write is journalled just before its trigger fires, so a reader woken by the trigger finds it there.
+//! The other clients pay nothing measurable: without a journal reader connected the daemon only looks at the
+//! service's subscriber count (one load from shared memory); with one, it copies the 1.2 KB slot into a loaned
+//! sample and queues it, about a microsecond before the trigger. A reader's queue overflows oldest first rather
+//! than hold the daemon up; a reader that falls further behind than [`JOURNAL_DEPTH`] writes finds the key's
+//! sequence numbers skip, and says so.
 
 use std::marker::PhantomData;
 
@@ -19,7 +21,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe;
 use shared::EntrySlot;
 
-use crate::error::{ipc, Result};
+use crate::error::{ipc, Error, Result};
 use crate::space::Space;
 
 /// Accepted writes a journal reader's queue holds: how far behind it may fall (3 s of a system of 8 cameras at
@@ -94,9 +96,17 @@ pub struct JournalReader<'s> {
 
 impl<'s> JournalReader<'s> {
     /// Starts reading the journal of `space`'s domain: writes accepted from now on (the daemon sees the reader
-    /// at its next accepted write).
+    /// at its next accepted write). An error if no daemon publishes it, rather than a reader that would wait for
+    /// ever and see nothing missed.
     pub fn open(space: &'s Space) -> Result<Self> {
         let service = service(space.node())?;
+        // The daemon makes its publisher before the table that clients wait for: none means no daemon journals.
+        if service.dynamic_config().number_of_publishers() == 0 {
+            return Err(Error::Ipc {
+                context: "read the daemon's journal of accepted writes".into(),
+                detail: "no daemon of this domain publishes it (one older than this client? rebuild both)".into(),
+            });
+        }
         let subscriber = service
             .subscriber_builder()
             .create()

@@ -86,6 +86,16 @@ fn receive_into<P: Recorded>(
     Ok(())
 }
 
+/// What became of one journalled write of a key.
+pub enum Taken {
+    /// It came before the recording of its key began.
+    Before,
+    /// It is to be written to the file.
+    Record(Record),
+    /// It could not be recovered (counted and logged).
+    Missed,
+}
+
 /// One recorded key.
 pub struct Tracked<'s> {
     /// The key.
@@ -135,19 +145,18 @@ impl<'s> Tracked<'s> {
         }
     }
 
-    /// The write the journal entry `slot` of this key describes, if it is to be recorded and its value is in
-    /// hand; what cannot be recovered is counted as missed.
+    /// The write the journal entry `slot` of this key describes, with its value; what cannot be recovered is
+    /// counted as missed.
     pub fn take(
         &mut self,
         space: &'s Space,
         slot: &EntrySlot,
         missed_so_far: &mut u64,
-    ) -> anyhow::Result<Option<Record>> {
+    ) -> anyhow::Result<Taken> {
         let h = slot.header;
         if h.seq <= self.seen {
             if h.written_ns <= self.seen_ns {
-                // Accepted before the recording of this key began.
-                return Ok(None);
+                return Ok(Taken::Before);
             }
             // The key gave up its table slot (invalid and undeclared) and took one again: its sequence began anew.
             self.seen = 0;
@@ -164,10 +173,10 @@ impl<'s> Tracked<'s> {
         self.seen = h.seq;
         self.seen_ns = h.written_ns;
         let Some(content) = self.content(space, slot, missed_so_far)? else {
-            return Ok(None);
+            return Ok(Taken::Missed);
         };
         self.recorded += 1;
-        Ok(Some(Record {
+        Ok(Taken::Record(Record {
             key: self.key.clone(),
             stamp: stamp(&h),
             content,
