@@ -10,7 +10,7 @@ use blackboard::{PayloadReader, Space};
 use shared::payload::{Audio, Features, Frame};
 use shared::record::Recorded;
 use shared::value::{Value, ValueKind};
-use shared::{keys, EntryHeader, EntrySlot};
+use shared::{keys, EntrySlot};
 
 use crate::entry::{Content, Payload, Record, Stamp};
 
@@ -178,7 +178,7 @@ impl<'s> Tracked<'s> {
         self.recorded += 1;
         Ok(Taken::Record(Record {
             key: self.key.clone(),
-            stamp: stamp(&h),
+            stamp: Stamp::of(&h),
             content,
         }))
     }
@@ -254,20 +254,5 @@ impl<'s> Tracked<'s> {
             "missed {n} write(s) of {} (up to seq {last}): {why}; {missed_so_far} missed so far",
             self.key
         );
-    }
-}
-
-fn stamp(h: &EntryHeader) -> Stamp {
-    Stamp {
-        seq: h.seq,
-        written_ns: h.written_ns,
-        validity_ns: if h.expires_ns == 0 {
-            0
-        } else {
-            h.expires_ns.saturating_sub(h.written_ns).max(1)
-        },
-        priority: h.priority,
-        writer: h.writer_name.as_str().to_owned(),
-        writer_pid: h.writer_pid,
     }
 }
