@@ -13,7 +13,7 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use harness::{json_line, scenario_dir, wait_for_log, Proc, TestDomain};
+use harness::{json_line, scenario_dir, scenario_sources, wait_for_log, Proc, TestDomain};
 use shared::bridge::{self, Body, Envelope, Origin};
 use shared::record::{FeatureMeta, FrameMeta, Stamp};
 use shared::{clock, keys, Value};
@@ -242,31 +242,23 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
         "the follower did not start:\n{}",
         tail(&log("dialogue"))
     );
-    let spec: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(scenario.join("scenario.json")).expect("scenario.json"),
-    )
-    .expect("scenario.json is JSON");
-    let hold = spec["step_seconds"]
-        .as_f64()
-        .expect("step_seconds")
-        .to_string();
-    let mut wavs: Vec<String> = std::fs::read_dir(scenario.join("audio"))
-        .expect("scenario audio")
-        .flatten()
-        .map(|e| path(&e.path()))
-        .filter(|p| p.ends_with(".wav"))
-        .collect();
-    wavs.sort();
-    let images = format!("folder:{}", path(&scenario.join("images")));
+    let media = scenario_sources(&scenario);
     let mut sources: Vec<Proc> = vec![
         a.td.spawn_logged(
             "camera",
-            &["--source", &images, "--hold", &hold, "--fps", "5"],
+            &[
+                "--source",
+                &media.images,
+                "--hold",
+                &media.hold,
+                "--fps",
+                "5",
+            ],
             &log("camera"),
         ),
         a.td.spawn_logged(
             "listener",
-            &["--source", &format!("wav:{}", wavs.join(",")), "--gap", "0"],
+            &["--source", &media.wavs, "--gap", "0"],
             &log("listener"),
         ),
     ];

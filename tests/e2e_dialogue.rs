@@ -11,7 +11,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use harness::{scenario_dir, wait_for_log, Proc, TestDomain};
+use harness::{scenario_dir, scenario_sources, wait_for_log, Proc, TestDomain};
 
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -70,40 +70,24 @@ fn fig7_dialogue_with_every_real_process() {
         tail(&log("dialogue"), 20)
     );
 
-    let mut wavs: Vec<String> = std::fs::read_dir(scenario.join("audio"))
-        .expect("scenario audio")
-        .flatten()
-        .map(|e| path(&e.path()))
-        .filter(|p| p.ends_with(".wav"))
-        .collect();
-    wavs.sort();
-    let images = format!("folder:{}", path(&scenario.join("images")));
     // Each image is shown for as long as its step's recording lasts, so picture and speech stay in step.
-    let spec: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(scenario.join("scenario.json")).expect("scenario.json"),
-    )
-    .expect("scenario.json is JSON");
-    let hold = spec["step_seconds"]
-        .as_f64()
-        .expect("step_seconds")
-        .to_string();
-    let listener_source = format!("wav:{}", wavs.join(","));
+    let media = scenario_sources(&scenario);
     let echo = path(&voice);
     agents.push(td.spawn_logged(
         "camera",
-        &["--source", &images, "--hold", &hold, "--fps", "5"],
+        &[
+            "--source",
+            &media.images,
+            "--hold",
+            &media.hold,
+            "--fps",
+            "5",
+        ],
         &log("camera"),
     ));
     agents.push(td.spawn_logged(
         "listener",
-        &[
-            "--source",
-            &listener_source,
-            "--gap",
-            "0",
-            "--echo-dir",
-            &echo,
-        ],
+        &["--source", &media.wavs, "--gap", "0", "--echo-dir", &echo],
         &log("listener"),
     ));
 

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use harness::{scenario_dir, wait_for_log, Proc, TestDomain};
+use harness::{scenario_dir, scenario_sources, wait_for_log, Proc, TestDomain};
 
 fn path(p: &Path) -> String {
     p.to_str().expect("UTF-8 path").to_owned()
@@ -142,28 +142,19 @@ fn a_recorded_session_replayed_into_live_agents_gets_the_same_replies() {
         tail(&live.log("bb"))
     );
     let follower = live.follow(&scenario);
-    let spec: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(scenario.join("scenario.json")).expect("scenario.json"),
-    )
-    .expect("scenario.json is JSON");
-    let hold = spec["step_seconds"]
-        .as_f64()
-        .expect("step_seconds")
-        .to_string();
-    let mut wavs: Vec<String> = std::fs::read_dir(scenario.join("audio"))
-        .expect("scenario audio")
-        .flatten()
-        .map(|e| path(&e.path()))
-        .filter(|p| p.ends_with(".wav"))
-        .collect();
-    wavs.sort();
-    let images = format!("folder:{}", path(&scenario.join("images")));
+    let media = scenario_sources(&scenario);
     live.spawn(
         "camera",
-        &["--source", &images, "--hold", &hold, "--fps", "5"],
+        &[
+            "--source",
+            &media.images,
+            "--hold",
+            &media.hold,
+            "--fps",
+            "5",
+        ],
     );
-    let wav_source = format!("wav:{}", wavs.join(","));
-    live.spawn("listener", &["--source", &wav_source, "--gap", "0"]);
+    live.spawn("listener", &["--source", &media.wavs, "--gap", "0"]);
     let recorded = live.replies(follower);
     assert_eq!(recorded.len(), 11, "{recorded:?}");
 

@@ -451,3 +451,39 @@ pub fn scenario_dir() -> std::path::PathBuf {
     );
     dir
 }
+
+/// The replay scenario's sources as the camera and the listener take them, so picture and speech stay in step:
+/// the images folder, each image held for its step's length, and every step's recording in order.
+pub struct ScenarioSources {
+    /// `folder:<scenario>/images`, the camera's `--source`.
+    pub images: String,
+    /// Seconds each image is shown (the scenario's `step_seconds`), the camera's `--hold`.
+    pub hold: String,
+    /// `wav:<step-00.wav>,<step-01.wav>,…`, the listener's `--source`.
+    pub wavs: String,
+}
+
+/// [`ScenarioSources`] of the scenario in `dir` ([`scenario_dir`]); panics on a scenario that is not whole.
+pub fn scenario_sources(dir: &std::path::Path) -> ScenarioSources {
+    let path = |p: &std::path::Path| p.to_str().expect("UTF-8 path").to_owned();
+    let spec: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("scenario.json")).expect("scenario.json"),
+    )
+    .expect("scenario.json is JSON");
+    let hold = spec["step_seconds"]
+        .as_f64()
+        .expect("step_seconds")
+        .to_string();
+    let mut wavs: Vec<String> = std::fs::read_dir(dir.join("audio"))
+        .expect("scenario audio")
+        .flatten()
+        .map(|e| path(&e.path()))
+        .filter(|p| p.ends_with(".wav"))
+        .collect();
+    wavs.sort();
+    ScenarioSources {
+        images: format!("folder:{}", path(&dir.join("images"))),
+        hold,
+        wavs: format!("wav:{}", wavs.join(",")),
+    }
+}
