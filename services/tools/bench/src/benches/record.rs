@@ -3,9 +3,11 @@
 //! - **Load**: a daemon, N synthetic cameras (`camera --source synthetic`, each on a key of its own, 30 fps) and
 //!   the normal small traffic beside them — features at 30 Hz (`bbprobe bench-write`), a counter at 10 Hz
 //!   (`bbprobe writer`), the face (`lips`) — read by two `stress subscribe` processes that time every frame from
-//!   its writer's stamp to the frame in hand. Measured twice in the same run: without a recorder, and with
-//!   `bb record` recording every key. It shows whether the recorder keeps up (0 missed entries), its CPU, and
-//!   whether it slows the other readers (write→trigger p50 with it ≤ 1.1× without).
+//!   its writer's stamp to the frame in hand. Measured in rounds in the same run, without a recorder and with
+//!   `bb record` recording every key, in the order without, with, with, without, … so that neither case always
+//!   runs first on a machine whose load drifts. It shows whether the recorder keeps up (0 missed entries; how
+//!   late it read the writes, against the 4 samples a channel's queue holds), its CPU, and whether it slows the
+//!   other readers (write→trigger p50 with it ≤ 1.1× without, over every round's frames).
 //! - **Compression**: one camera on a folder of real photos (`$CACHE/images/skimage`, 640×480, 30 fps), recorded
 //!   raw, with LZ4 and with Zstandard: MB per minute and the recorder's CPU, which decide the default. The
 //!   synthetic pattern compresses far better than anything a camera sees, so it does not decide it.
@@ -39,6 +41,9 @@ struct Options {
     /// The recorder's compression under load: none, lz4 or zstd (bb record's default: zstd).
     #[arg(long, default_value = "zstd")]
     compression: String,
+    /// Rounds of the two cases under load.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=10))]
+    rounds: u32,
     /// Seconds of real photos recorded per compression.
     #[arg(long, default_value_t = 20.0, value_parser = at_least_3)]
     photo_seconds: f64,
@@ -66,6 +71,9 @@ struct Recorder {
     file_bytes: u64,
     /// Seconds it recorded.
     recorded_s: f64,
+    /// How late it read the writes (acceptance → journal entry in hand), p99 and at most, ms.
+    late_p99_ms: f64,
+    late_max_ms: f64,
     /// Its log's lines that say what it missed, and why.
     misses: Vec<String>,
     cpu_s: f64,
@@ -88,11 +96,32 @@ impl Recorder {
 
 /// One case under load.
 struct Load {
-    p50_us: f64,
-    p99_us: f64,
+    /// Write→in hand of every frame the readers read: (ns, count).
+    hist: Vec<(u64, u64)>,
     frames: u64,
     dropped: u64,
     recorder: Option<Recorder>,
+    /// The load average when the case ended.
+    load_average: String,
+}
+
+impl Load {
+    fn p50_us(&mut self) -> f64 {
+        quantile(&mut self.hist, 0.5) / 1e3
+    }
+
+    fn p99_us(&mut self) -> f64 {
+        quantile(&mut self.hist, 0.99) / 1e3
+    }
+}
+
+/// The with/without order of round `round` (from 0): without first in even rounds, with first in odd ones.
+fn round_order(round: u32) -> [bool; 2] {
+    if round.is_multiple_of(2) {
+        [false, true]
+    } else {
+        [true, false]
+    }
 }
 
 /// Runs the benchmark.
@@ -112,8 +141,12 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     system::build_release(&["blackboardd", "camera", "lips", "bb", "bbprobe", "stress"])?;
     let work = tempfile::tempdir().context("cannot make a folder for the logs and recordings")?;
     let load_start = crate::repo::load_average();
-    let without = load(&opts, false, work.path())?;
-    let with = load(&opts, true, work.path())?;
+    let mut cases = Vec::new();
+    for round in 0..opts.rounds {
+        for recording in round_order(round) {
+            cases.push((round + 1, load(&opts, recording, work.path())?));
+        }
+    }
     let mut photo_cases = Vec::new();
     for compression in ["none", "lz4", "zstd"] {
         photo_cases.push((
@@ -125,7 +158,7 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     Ok(summarise(
         &opts,
         args,
-        (&without, &with),
+        &mut cases,
         &photo_cases,
         (&load_start, &load_end),
     ))
@@ -134,7 +167,8 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
 /// The load with or without a recorder.
 fn load(opts: &Options, recording: bool, work: &Path) -> anyhow::Result<Load> {
     let label = if recording { "with" } else { "without" };
-    let mut system = System::new("record", &work.join(format!("logs-{label}")))?;
+    let logs = work.join(format!("logs-{label}-{}", clock::now_ns()));
+    let mut system = System::new("record", &logs)?;
     system.start("daemon", "blackboardd", &[])?;
     let keys: Vec<String> = (0..opts.cameras).map(|i| format!("stress/{i}")).collect();
     let fps = FPS.to_string();
@@ -228,11 +262,11 @@ fn load(opts: &Options, recording: bool, work: &Path) -> anyhow::Result<Load> {
         }
     }
     Ok(Load {
-        p50_us: quantile(&mut hist, 0.5) / 1e3,
-        p99_us: quantile(&mut hist, 0.99) / 1e3,
+        hist,
         frames,
         dropped,
         recorder,
+        load_average: crate::repo::load_average(),
     })
 }
 
@@ -277,7 +311,11 @@ impl Recorder {
                 .as_u64()
                 .with_context(|| format!("the recorder's summary has no {k}: {summary}"))
         };
+        // Recorders before the journal printed no lateness.
+        let late = |q: &str| summary["late_ms"][q].as_f64().unwrap_or(f64::NAN);
         Ok(Self {
+            late_p99_ms: late("p99"),
+            late_max_ms: late("max"),
             entries: number("entries")?,
             missed: number("missed")?,
             message_bytes: number("message_bytes")?,
@@ -358,59 +396,91 @@ fn photos_recorded(
 fn summarise(
     opts: &Options,
     args: &[String],
-    (without, with): (&Load, &Load),
+    cases: &mut [(u32, Load)],
     photos: &[(&str, Recorder)],
     (load_start, load_end): (&str, &str),
 ) -> Run {
     let mut md = format!(
         "Load: daemon + {} synthetic cameras ({}, {FPS} fps, each its own key) + features at {FPS} Hz + a counter \
          at 10 Hz + lips, read by 2 `stress subscribe` processes (every frame, writer's stamp → frame in hand); \
-         {} s per case after {WARMUP_S} s of warm-up; the recorder records every key, compression {}. *Messages MB/min*: what was recorded before compression \
-         (the raw size); the synthetic pattern compresses far better than camera images (below).\n\n",
-        opts.cameras, opts.size, opts.seconds, opts.compression
+         {} s per case after {WARMUP_S} s of warm-up, {} round(s) in the order without, with, with, without, …; \
+         the recorder records every key, compression {}. *Messages MB/min*: what was recorded before compression \
+         (the raw size); the synthetic pattern compresses far better than camera images (below). *Late*: from the \
+         daemon's acceptance of a write to the recorder reading it from the journal, p99 / at most; a payload's \
+         sample is lost once that exceeds what the key's channel queue holds (4 samples, 133 ms at {FPS} fps).\n\n",
+        opts.cameras, opts.size, opts.seconds, opts.rounds, opts.compression
     );
-    md += "| case | frames read | frames dropped | write→in hand p50 µs | p99 µs | recorded | missed | recorder CPU % \
-           | messages MB/min | file MB/min |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
-    for (label, l) in [
-        ("without the recorder", without),
-        ("with the recorder", with),
-    ] {
+    md += "| round | case | frames read | frames dropped | write→in hand p50 µs | p99 µs | recorded | missed \
+           | late p99 / max ms | recorder CPU % | messages MB/min | file MB/min | load average at end |\n\
+           |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n";
+    for (round, l) in cases.iter_mut() {
+        let label = if l.recorder.is_some() {
+            "with the recorder"
+        } else {
+            "without"
+        };
         let rec = l.recorder.as_ref().map_or_else(
-            || "- | - | - | - | -".to_owned(),
+            || "- | - | - | - | - | -".to_owned(),
             |r| {
                 format!(
-                    "{} | {} | {:.0} | {:.0} | {:.0}",
+                    "{} | {} | {:.0} / {:.0} | {:.0} | {:.0} | {:.0}",
                     r.entries,
                     r.missed,
+                    r.late_p99_ms,
+                    r.late_max_ms,
                     r.cpu_percent(),
                     r.raw_mb_per_minute(),
                     r.mb_per_minute()
                 )
             },
         );
+        let (p50, p99) = (l.p50_us(), l.p99_us());
         md += &format!(
-            "| {label} | {} | {} | {:.0} | {:.0} | {rec} |\n",
-            l.frames, l.dropped, l.p50_us, l.p99_us
+            "| {round} | {label} | {} | {} | {p50:.0} | {p99:.0} | {rec} | {} |\n",
+            l.frames, l.dropped, l.load_average
         );
     }
-    let ratio = with.p50_us / without.p50_us;
+    // Every round's frames of a case together: one p50 each, over the same number of rounds.
+    let pooled = |recording: bool| {
+        let mut hist: Vec<(u64, u64)> = cases
+            .iter()
+            .filter(|(_, l)| l.recorder.is_some() == recording)
+            .flat_map(|(_, l)| l.hist.iter().copied())
+            .collect();
+        quantile(&mut hist, 0.5) / 1e3
+    };
+    let (without_p50, with_p50) = (pooled(false), pooled(true));
+    let ratio = with_p50 / without_p50;
+    md += &format!(
+        "\nEvery round's frames together: write→in hand p50 {without_p50:.0} µs without the recorder, \
+         {with_p50:.0} µs with it: **{ratio:.3}×**.\n"
+    );
     md += &format!(
         "\nCompression: one camera on the photos of `$CACHE/images/skimage` (640×480, {FPS} fps, each photo held \
-         0.5 s), {} s per compression.\n\n| compression | recorded | missed | recorder CPU % | file MB/min |\n\
-         |---|---:|---:|---:|---:|\n",
+         0.5 s), {} s per compression.\n\n| compression | recorded | missed | late p99 / max ms | recorder CPU % \
+         | file MB/min |\n|---|---:|---:|---:|---:|---:|\n",
         opts.photo_seconds
     );
     for (c, r) in photos {
         md += &format!(
-            "| {c} | {} | {} | {:.0} | {:.0} |\n",
+            "| {c} | {} | {} | {:.0} / {:.0} | {:.0} | {:.0} |\n",
             r.entries,
             r.missed,
+            r.late_p99_ms,
+            r.late_max_ms,
             r.cpu_percent(),
             r.mb_per_minute()
         );
     }
-    let misses = [with].into_iter().filter_map(|l| l.recorder.as_ref());
-    for r in misses.chain(photos.iter().map(|(_, r)| r)) {
+    let recorders: Vec<&Recorder> = cases
+        .iter()
+        .filter_map(|(_, l)| l.recorder.as_ref())
+        .collect();
+    for r in recorders
+        .iter()
+        .copied()
+        .chain(photos.iter().map(|(_, r)| r))
+    {
         if !r.misses.is_empty() {
             md += &format!(
                 "\nWhat the recorder missed:\n\n```\n{}\n```\n",
@@ -428,11 +498,16 @@ fn summarise(
     let slowdown = "readers' p50 with / without the recorder";
     run.figures
         .push(Figure::with_goal(slowdown, ratio, "×", "≤ 1.1", met));
-    if let Some(r) = &with.recorder {
-        let missed = r.missed as f64;
+    if !recorders.is_empty() {
+        let missed: u64 = recorders.iter().map(|r| r.missed).sum();
+        let missed = missed as f64;
         let goal = Figure::with_goal("missed entries under load", missed, "", "0", missed == 0.0);
-        let cpu = Figure::plain("recorder CPU under load", r.cpu_percent(), "% of a core");
-        run.figures.extend([goal, cpu]);
+        let n = recorders.len() as f64;
+        let cpu = recorders.iter().map(|r| r.cpu_percent()).sum::<f64>() / n;
+        let cpu = Figure::plain("recorder CPU under load", cpu, "% of a core");
+        let late = recorders.iter().map(|r| r.late_max_ms).fold(0.0, f64::max);
+        let late = Figure::plain("recorder's latest read under load", late, "ms");
+        run.figures.extend([goal, cpu, late]);
     }
     let sizes = photos
         .iter()
@@ -454,5 +529,11 @@ mod tests {
         assert_eq!(quantile(&mut h, 0.75), 20.0);
         assert_eq!(quantile(&mut h, 1.0), 30.0);
         assert!(quantile(&mut [], 0.5).is_nan());
+    }
+
+    #[test]
+    fn rounds_alternate_which_case_runs_first() {
+        let order: Vec<bool> = (0..3).flat_map(round_order).collect();
+        assert_eq!(order, [false, true, true, false, false, true]);
     }
 }
