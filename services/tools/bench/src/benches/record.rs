@@ -15,11 +15,10 @@
 //! CPU % is of one core over the measured window (`/proc/PID/stat`); the load average is recorded beside it.
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use harness::children::cpu_seconds;
 use shared::clock;
 
 use super::system::{self, System};
@@ -107,11 +106,11 @@ struct Load {
 
 impl Load {
     fn p50_us(&mut self) -> f64 {
-        quantile(&mut self.hist, 0.5) / 1e3
+        system::quantile(&mut self.hist, 0.5) / 1e3
     }
 
     fn p99_us(&mut self) -> f64 {
-        quantile(&mut self.hist, 0.99) / 1e3
+        system::quantile(&mut self.hist, 0.99) / 1e3
     }
 }
 
@@ -237,10 +236,11 @@ fn load(opts: &Options, recording: bool, work: &Path) -> anyhow::Result<Load> {
         "[bench] {} cameras, {label} the recorder: {} s…",
         opts.cameras, opts.seconds
     );
-    let recorder_cpu = recorder.map(|r| cpu_over(&system, r, t0, t1));
+    let recorder_cpu =
+        recorder.map(|r| system::cpu_over(&[system.procs.children()[r].pid()], t0, t1)[0]);
     let mut children = subscribers.to_vec();
     children.extend(recorder);
-    let reports = reports(&mut system, &children, t1)?;
+    let reports = system::reports(&mut system.procs, &children, t1)?;
     let recorder = match (recorder_cpu, reports.get(subscribers.len())) {
         (Some(cpu), Some(summary)) => {
             let log = system.procs.children()[children[subscribers.len()]].log_tail();
@@ -268,39 +268,6 @@ fn load(opts: &Options, recording: bool, work: &Path) -> anyhow::Result<Load> {
         recorder,
         load_average: crate::repo::load_average(),
     })
-}
-
-/// CPU seconds child `child` uses in the window `t0..t1` (monotonic ns), waited for here.
-fn cpu_over(system: &System, child: usize, t0: u64, t1: u64) -> f64 {
-    let pid = system.procs.children()[child].pid();
-    let wait_until =
-        |ns: u64| std::thread::sleep(Duration::from_nanos(ns.saturating_sub(clock::now_ns())));
-    wait_until(t0);
-    let c0 = cpu_seconds(pid);
-    wait_until(t1);
-    cpu_seconds(pid) - c0
-}
-
-/// The JSON report each of `children` prints at its end (not a readiness line), in their order, within 30 s of
-/// the monotonic time `end_ns`.
-fn reports(
-    system: &mut System,
-    children: &[usize],
-    end_ns: u64,
-) -> anyhow::Result<Vec<serde_json::Value>> {
-    let deadline = Instant::now()
-        + Duration::from_nanos(end_ns.saturating_sub(clock::now_ns()))
-        + Duration::from_secs(30);
-    let is_report = |line: &str| {
-        serde_json::from_str::<serde_json::Value>(line).is_ok_and(|v| v.get("ready").is_none())
-    };
-    let lines = system
-        .procs
-        .one_line_each(children, deadline, "its report", is_report)?;
-    Ok(lines
-        .iter()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect())
 }
 
 impl Recorder {
@@ -332,21 +299,6 @@ impl Recorder {
             secs,
         })
     }
-}
-
-/// The `q` quantile of a histogram given as (value, count) pairs; NaN when it is empty.
-fn quantile(hist: &mut [(u64, u64)], q: f64) -> f64 {
-    hist.sort_unstable();
-    let total: u64 = hist.iter().map(|p| p.1).sum();
-    let rank = (q * total as f64).ceil().max(1.0) as u64;
-    let mut seen = 0;
-    for &(value, count) in hist.iter() {
-        seen += count;
-        if seen >= rank {
-            return value as f64;
-        }
-    }
-    f64::NAN
 }
 
 /// One camera on the photos, recorded with `compression` for `--photo-seconds`.
@@ -383,8 +335,8 @@ fn photos_recorded(
     eprintln!("[bench] photos, {compression}: {} s…", opts.photo_seconds);
     let t0 = clock::now_ns() + 500_000_000;
     let t1 = t0 + (opts.photo_seconds * 1e9) as u64;
-    let cpu_s = cpu_over(&system, r, t0, t1);
-    let summary = reports(&mut system, &[r], t1);
+    let cpu_s = system::cpu_over(&[system.procs.children()[r].pid()], t0, t1)[0];
+    let summary = system::reports(&mut system.procs, &[r], t1);
     let _ = std::fs::remove_file(&file);
     let summary = summary?;
     let summary = summary.first().context("the recorder printed no summary")?;
@@ -447,7 +399,7 @@ fn summarise(
             .filter(|(_, l)| l.recorder.is_some() == recording)
             .flat_map(|(_, l)| l.hist.iter().copied())
             .collect();
-        quantile(&mut hist, 0.5) / 1e3
+        system::quantile(&mut hist, 0.5) / 1e3
     };
     let (without_p50, with_p50) = (pooled(false), pooled(true));
     let ratio = with_p50 / without_p50;
@@ -525,10 +477,10 @@ mod tests {
     #[test]
     fn quantiles_of_a_histogram_of_pairs() {
         let mut h = vec![(30, 1), (10, 2), (20, 1)];
-        assert_eq!(quantile(&mut h, 0.5), 10.0);
-        assert_eq!(quantile(&mut h, 0.75), 20.0);
-        assert_eq!(quantile(&mut h, 1.0), 30.0);
-        assert!(quantile(&mut [], 0.5).is_nan());
+        assert_eq!(system::quantile(&mut h, 0.5), 10.0);
+        assert_eq!(system::quantile(&mut h, 0.75), 20.0);
+        assert_eq!(system::quantile(&mut h, 1.0), 30.0);
+        assert!(system::quantile(&mut [], 0.5).is_nan());
     }
 
     #[test]
