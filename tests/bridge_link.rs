@@ -24,9 +24,7 @@ fn path(p: &Path) -> String {
 }
 
 fn tail(log: &Path) -> String {
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(30)..].join("\n")
+    harness::log_tail(log, 30)
 }
 
 /// A TCP port nobody listens on now.

@@ -48,12 +48,6 @@ fn scenario_wav(step: usize) -> PathBuf {
     wav
 }
 
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
-}
-
 /// Waits for the first `dialogue` entry and returns (heard, replied).
 fn first_dialogue(space: &blackboard::Space, timeout: Duration) -> Option<(String, String)> {
     let start = Instant::now();
@@ -101,7 +95,7 @@ fn a_teaching_stores_several_views_of_one_name() {
         assert!(
             wait_for_log(&log(name), ready, Duration::from_secs(120)),
             "{name} did not get ready:\n{}",
-            tail(&log(name), 20)
+            harness::log_tail(&log(name), 20)
         );
     }
     // A new view every 0.25 s, so the sentence (1.0 s into the recording, about 1.3 s long) sees all of them.
@@ -127,7 +121,7 @@ fn a_teaching_stores_several_views_of_one_name() {
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "no features from the camera's frames:\n{}",
-            tail(&log("perception"), 20)
+            harness::log_tail(&log("perception"), 20)
         );
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -140,16 +134,16 @@ fn a_teaching_stores_several_views_of_one_name() {
     let (heard, replied) = first_dialogue(&space, Duration::from_secs(60)).unwrap_or_else(|| {
         panic!(
             "no reply in 60 s\ncontroller:\n{}\nlistener:\n{}\ntranscriber:\n{}",
-            tail(&log("controller"), 20),
-            tail(&log("listener"), 20),
-            tail(&log("transcriber"), 20)
+            harness::log_tail(&log("controller"), 20),
+            harness::log_tail(&log("listener"), 20),
+            harness::log_tail(&log("transcriber"), 20)
         )
     });
     assert_eq!(
         replied,
         "O.K.",
         "heard {heard:?}; controller:\n{}",
-        tail(&log("controller"), 20)
+        harness::log_tail(&log("controller"), 20)
     );
 
     for mut agent in agents {
@@ -158,7 +152,7 @@ fn a_teaching_stores_several_views_of_one_name() {
             agent.terminate(Duration::from_secs(10)),
             Some(0),
             "{name} did not stop cleanly:\n{}",
-            tail(&log(&name), 20)
+            harness::log_tail(&log(&name), 20)
         );
     }
     drop(space);
@@ -170,7 +164,7 @@ fn a_teaching_stores_several_views_of_one_name() {
         .expect("the memory file loads")
         .expect("the memory file exists");
     assert_eq!(set.vocabulary(), ["cat"], "one name was taught");
-    let controller_log = tail(&log("controller"), 20);
+    let controller_log = harness::log_tail(&log("controller"), 20);
     eprintln!("keys stored for `cat`: {}\n{controller_log}", set.len());
     assert!(
         set.len() >= 3,

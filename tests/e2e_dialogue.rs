@@ -13,12 +13,6 @@ use std::time::Duration;
 
 use harness::{scenario_dir, scenario_sources, wait_for_log, Proc, TestDomain};
 
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
-}
-
 #[test]
 fn fig7_dialogue_with_every_real_process() {
     let scenario = scenario_dir();
@@ -54,7 +48,7 @@ fn fig7_dialogue_with_every_real_process() {
         assert!(
             wait_for_log(&log(name), ready, Duration::from_secs(120)),
             "{name} did not get ready:\n{}",
-            tail(&log(name), 20)
+            harness::log_tail(&log(name), 20)
         );
     }
     let scenario_file = path(&scenario.join("scenario.json"));
@@ -67,7 +61,7 @@ fn fig7_dialogue_with_every_real_process() {
     assert!(
         wait_for_log(&log("dialogue"), "following", Duration::from_secs(30)),
         "the follower did not start:\n{}",
-        tail(&log("dialogue"), 20)
+        harness::log_tail(&log("dialogue"), 20)
     );
 
     // Each image is shown for as long as its step's recording lasts, so picture and speech stay in step.
@@ -95,8 +89,8 @@ fn fig7_dialogue_with_every_real_process() {
     let report: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_else(|e| {
         panic!(
             "the follower printed no report ({e}; exit {code:?}):\n{out}\ncontroller:\n{}\nlistener:\n{}",
-            tail(&log("controller"), 30),
-            tail(&log("listener"), 30)
+            harness::log_tail(&log("controller"), 30),
+            harness::log_tail(&log("listener"), 30)
         )
     });
     let judgement = &report["judgement"];
@@ -117,8 +111,8 @@ fn fig7_dialogue_with_every_real_process() {
         true,
         "the dialogue went wrong:\n{table}extra: {}\ncontroller log:\n{}\nlistener log:\n{}",
         judgement["extra"],
-        tail(&log("controller"), 40),
-        tail(&log("listener"), 40)
+        harness::log_tail(&log("controller"), 40),
+        harness::log_tail(&log("listener"), 40)
     );
     assert_eq!(code, Some(0), "the follower judged the run as failed");
 
@@ -127,7 +121,7 @@ fn fig7_dialogue_with_every_real_process() {
     assert!(
         heard_itself.contains("held at priority"),
         "the listener never heard the robot's voice, so the echo was not tested:\n{}",
-        tail(&log("listener"), 30)
+        harness::log_tail(&log("listener"), 30)
     );
 
     for mut agent in agents {
@@ -136,7 +130,7 @@ fn fig7_dialogue_with_every_real_process() {
             agent.terminate(Duration::from_secs(10)),
             Some(0),
             "{name} did not stop cleanly on SIGTERM:\n{}",
-            tail(&log(&name), 20)
+            harness::log_tail(&log(&name), 20)
         );
     }
     let mut daemon = daemon;

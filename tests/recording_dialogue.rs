@@ -15,9 +15,7 @@ fn path(p: &Path) -> String {
 }
 
 fn tail(log: &Path) -> String {
-    let text = std::fs::read_to_string(log).unwrap_or_default();
-    let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(30)..].join("\n")
+    harness::log_tail(log, 30)
 }
 
 /// One domain's run: its daemon, the agents that run live, their logs.

@@ -487,3 +487,10 @@ pub fn scenario_sources(dir: &std::path::Path) -> ScenarioSources {
         wavs: format!("wav:{}", wavs.join(",")),
     }
 }
+
+/// The last `lines` lines of a log file (empty when it cannot be read): what a failing test shows of an agent.
+pub fn log_tail(path: &std::path::Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
