@@ -14,8 +14,8 @@
 //!   above the lowest best similarity a left-out name reaches against the others (in the worst case of
 //!   features that tell nothing apart, a new view of a taught object is that alike), and, where names have
 //!   several keys, never above the β-quantile (`false_reject`) of their own keys' similarities to each other.
-//!   With fewer than 1/β names, the α rule alone where their keys are far apart, and no "no idea" where they
-//!   point the same way (see [`known_refusal_bound`]).
+//!   Where the keys of different names point the same way, no "no idea" with fewer than 1/β names, and from
+//!   there a bound that allows for how few they are (see [`known_refusal_bound`]).
 //!
 //! It only reads the stored keys and what the memory derived from them; it never changes the memory.
 
@@ -28,6 +28,9 @@ use crate::{kernel, Associations};
 const THRESHOLD_SAMPLE: usize = 256;
 /// With whitening, at most this many names are left out in turn to calibrate the threshold.
 const CALIBRATION_NAMES: usize = 12;
+/// Confidence that the bound on refusals of taught objects' new views, estimated from few samples, is not above
+/// the β-quantile it estimates (see [`known_refusal_bound`]); the customary 95 %.
+const CONFIDENCE: f64 = 0.95;
 /// Same-name pairs needed before their spread, rather than the worst case, bounds the refusals of taught objects.
 const KNOWN_SAMPLES: usize = 8;
 
@@ -224,9 +227,20 @@ fn leave_one_out_threshold(
 ///   others: its similarity to the nearest other key of its own name (`known_best`, out of sample: the name
 ///   left out of the whitening), and the threshold is also at most its β-quantile. Both bounds hold: views
 ///   taught from one sentence are neighbours, more alike than a later view of the object is to them.
-/// - With fewer than 1/β never-taught samples (fewer than ten names at β = 0.1): where the keys of different
-///   names point the same way (`alike`: median cosine ≥ [`whiten::SHARED_COSINE`]), no "no idea" at all;
-///   where they are far apart, no bound: the α rule alone decides.
+/// - Where the keys of different names point the same way (`alike`: median cosine ≥
+///   [`whiten::SHARED_COSINE`]), a new view of a taught object is often less like its key than taught objects
+///   are like each other, so the worst case is the one that matters and its bound must not be guessed from too
+///   few samples. With fewer than 1/β names (ten at β = 0.1) there is no "no idea" at all; from there on the
+///   bound is also at most a lower tolerance bound of those best similarities (taken as normal: at most β of
+///   them below it, with [`CONFIDENCE`]), which lies below their lowest while they are few. (With ten names,
+///   the lowest of ten similarities alone refused two views of COIL objects that the nearest key named right:
+///   `default` 0.02 points below its own 1nn over the incremental protocol, MobileNetV2-384.)
+/// - Where the keys are far apart (different photos), the lowest best similarity bounds it at any number of
+///   names, as with many: "no idea" is kept for what is less like the memory than every taught object is like
+///   the rest (the Hubble deep field among a cat, a cup and a motorcycle is still refused:
+///   tests/controller_dialogue.rs).
+///   The α rule alone, as before, refused COIL views that their own key named right with six and seven names
+///   (EfficientNet-Lite0: 0.449 against 0.467).
 ///
 /// The β-quantile is by nearest rank ([`stats::quantile`]).
 fn known_refusal_bound(
@@ -243,19 +257,19 @@ fn known_refusal_bound(
     } else {
         None
     };
-    let unknown = if unknown_best.len() >= needed {
-        unknown_best.iter().copied().reduce(f64::min)
-    } else if alike {
+    let lowest = unknown_best.iter().copied().reduce(f64::min);
+    let unknown = if !alike {
+        lowest
+    } else if unknown_best.len() >= needed {
+        let tolerance = stats::lower_tolerance_bound(unknown_best, false_reject, CONFIDENCE);
+        lowest.map(|l| tolerance.map_or(l, |t| l.min(t)))
+    } else {
         // Keys of different names that point the same way (shop shelves, one turntable) say that these
         // features tell objects apart by small margins: a new view of a taught object is often less like its
         // key than the few taught objects are like each other (grocery: the lowest of them refused 17 % of
         // the questions with two names taught), and nothing yet says by how much. Until 1/β names are known
         // the nearest key is named.
         Some(f64::NEG_INFINITY)
-    } else {
-        // Few names, keys far apart (different photos): the α rule alone decides, and a photo unlike anything
-        // taught (the Hubble deep field among a cat, a cup and a motorcycle) is refused.
-        None
     };
     match (known, unknown) {
         (Some(k), Some(u)) => Some(k.min(u) as f32),

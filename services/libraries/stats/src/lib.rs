@@ -55,6 +55,33 @@ pub fn scaled_mad(samples: &[f64]) -> Option<f64> {
     median(&deviations).map(|mad| 1.4826 * mad)
 }
 
+/// A one-sided lower tolerance bound: a value below which, with confidence `confidence`, at most a share `share`
+/// of the distribution the samples were drawn from lies, taking it to be normal (median and scaled MAD for its
+/// mean and σ, so a few outliers do not move it). `None` with fewer than three samples or parameters outside
+/// (0, 1).
+///
+/// It is mean − k·σ with Natrella's approximation of the tolerance factor k, which grows as the samples get
+/// fewer (with 10 samples, 10 % and 90 % confidence: k ≈ 2.0 where the 10 % point itself is at 1.28 σ).
+pub fn lower_tolerance_bound(samples: &[f64], share: f64, confidence: f64) -> Option<f64> {
+    let n = samples.len();
+    if n < 3 || !(share > 0.0 && share < 1.0) || !(confidence > 0.0 && confidence < 1.0) {
+        return None;
+    }
+    let centre = median(samples)?;
+    let sd = scaled_mad(samples)?;
+    let zp = -normal_quantile(share);
+    let zg = normal_quantile(confidence);
+    let nf = n as f64;
+    let a = 1.0 - zg * zg / (2.0 * (nf - 1.0));
+    let b = zp * zp - zg * zg / nf;
+    let disc = zp * zp - a * b;
+    if a <= 0.0 || disc < 0.0 {
+        return None;
+    }
+    let k = (zp + disc.sqrt()) / a;
+    Some(centre - k * sd)
+}
+
 /// Φ⁻¹(p), the standard normal quantile, for 0 < p < 1 (P. J. Acklam's rational approximation, relative
 /// error below 1.2e-9). Outside (0, 1) the result means nothing (NaN or infinite).
 pub fn normal_quantile(p: f64) -> f64 {
@@ -108,6 +135,21 @@ pub fn normal_quantile(p: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tolerance_bound_widens_as_samples_get_fewer() {
+        // Samples whose median is 0.5 and scaled MAD 1.4826 · 0.1.
+        let ten: Vec<f64> = (0..10).map(|i| if i < 5 { 0.4 } else { 0.6 }).collect();
+        let sd = 1.4826 * 0.1;
+        let k10 = (0.5 - lower_tolerance_bound(&ten, 0.1, 0.9).unwrap()) / sd;
+        // Tables of one-sided normal tolerance factors give 2.07 for n = 10, p = 0.9, γ = 0.9.
+        assert!((k10 - 2.07).abs() < 0.08, "k = {k10}");
+        let forty: Vec<f64> = (0..40).map(|i| if i < 20 { 0.4 } else { 0.6 }).collect();
+        let k40 = (0.5 - lower_tolerance_bound(&forty, 0.1, 0.9).unwrap()) / sd;
+        assert!(k40 < k10 && k40 > 1.2816, "k = {k40}");
+        assert_eq!(lower_tolerance_bound(&[1.0, 2.0], 0.1, 0.9), None);
+        assert_eq!(lower_tolerance_bound(&ten, 0.0, 0.9), None);
+    }
 
     #[test]
     fn quantiles_by_nearest_rank() {
