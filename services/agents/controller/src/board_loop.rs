@@ -19,6 +19,9 @@ use crate::voice::{RobotVoice, Spoken};
 
 /// Priority of the guard on `audio`: above the listener's 1.0, so its utterances are refused while it holds.
 pub const GUARD_PRIORITY: f64 = 2.0;
+/// Names whose answer ("This is a cup.") is synthesized when the controller starts, the most recently learned.
+const PREPARED_NAMES: usize = 16;
+
 /// How long the guard stays after the reply has been heard, so the room's echo is not taken for a command.
 pub const GUARD_RELEASE_AFTER: Duration = Duration::from_millis(500);
 /// The guard's sample rate (the listener's).
@@ -106,6 +109,7 @@ impl<'s> Agent<'s> {
         let utterances = waiter.add_trigger(self.space.trigger(keys::AUDIO)?);
         // After the trigger exists, so that the `speaking` entry written here tells others it is listening.
         self.recover();
+        self.prepare_replies();
         tracing::info!("listening for commands on `{}`", keys::TEXT);
         waiter.run(|wake| {
             match wake {
@@ -386,9 +390,43 @@ impl<'s> Agent<'s> {
         if let Err(e) = &spoken {
             tracing::error!("the reply {say:?} could not be voiced: {e}");
         }
-        std::thread::sleep(GUARD_RELEASE_AFTER);
+        let release_at = Instant::now() + GUARD_RELEASE_AFTER;
+        // The guard's wait is idle time: the answer to the next question about this object is made ready.
+        if let ShownName::Show(name) = &reply.name {
+            self.prepare(&crate::replies::phrases::this_is(name));
+        }
+        std::thread::sleep(release_at.saturating_duration_since(Instant::now()));
         self.release_guard();
         Some(spoken)
+    }
+
+    /// Synthesizes the fixed replies and the answers about the most recently learned names ahead of time: an
+    /// answer then starts about 20 ms sooner (espeak-ng's time for a sentence).
+    fn prepare_replies(&self) {
+        use crate::replies::phrases;
+        let started = Instant::now();
+        let names = self.replies.memory().associations().vocabulary();
+        let recent = names.iter().rev().take(PREPARED_NAMES);
+        let sentences: Vec<String> = [phrases::OK, phrases::NO_IDEA, phrases::CANNOT_SEE]
+            .into_iter()
+            .map(str::to_owned)
+            .chain(recent.map(|n| phrases::this_is(n)))
+            .collect();
+        for sentence in &sentences {
+            self.prepare(sentence);
+        }
+        tracing::debug!(
+            "{} replies synthesized ahead in {:.0} ms",
+            sentences.len(),
+            started.elapsed().as_secs_f64() * 1e3
+        );
+    }
+
+    fn prepare(&self, sentence: &str) {
+        if let Err(e) = self.voice.prepare(sentence) {
+            // Saying it will fail the same way, and say so then.
+            tracing::debug!("cannot synthesize {sentence:?} ahead: {e}");
+        }
     }
 
     /// Writes the "nope" sound: one silent sample at the guard priority with no expiry.

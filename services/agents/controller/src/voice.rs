@@ -86,6 +86,11 @@ impl RobotVoice {
         Ok(sound_length(samples.len(), rate))
     }
 
+    /// Synthesizes `text` ahead of saying it (see [`Voice::prepare`]).
+    pub fn prepare(&self, text: &str) -> Result<(), VoiceError> {
+        self.voice.prepare(text)
+    }
+
     /// Says `text` and returns when the sound has ended (or would have, for `none` and `file:`); `on_start` is
     /// called once when the sound starts (synthesis done, the device playing), so `speaking` means "heard".
     pub fn speak(&self, text: &str, on_start: impl FnOnce()) -> Result<Spoken, VoiceError> {
@@ -128,7 +133,7 @@ impl RobotVoice {
         put: impl FnOnce(&[i16], u32) -> Result<String, VoiceError>,
     ) -> Result<Spoken, VoiceError> {
         let started = Instant::now();
-        let (samples, rate) = self.voice.synthesize(text)?;
+        let (samples, rate) = self.voice.sound(text)?;
         let duration = sound_length(samples.len(), rate);
         let output = put(&samples, rate)?;
         let sounding = Instant::now();

@@ -12,6 +12,9 @@ use clap::Parser;
 use shared::{clock, keys, Audio};
 use speech::transcriber::{Transcriber, TranscriberConfig, Transcript};
 
+/// Threads beyond this gain little on tiny.en's small matrices.
+const MAX_THREADS: usize = 4;
+
 /// `audio` → Whisper → `text`.
 #[derive(Parser, Debug)]
 #[command(version, about)]
@@ -21,7 +24,8 @@ struct Args {
     /// ggml Whisper model (default: tiny.en in the project cache).
     #[arg(long, value_name = "FILE")]
     model: Option<std::path::PathBuf>,
-    /// whisper.cpp threads.
+    /// whisper.cpp threads, always this many. Default: one per core this process may run on (at most 4), but
+    /// before each utterance only as many as other processes leave free (one beside a build).
     #[arg(long)]
     threads: Option<u32>,
     /// Seconds a transcript stays valid.
@@ -42,8 +46,13 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(m) = &args.model {
         config.model = m.clone();
     }
-    if let Some(t) = args.threads {
-        config.threads = t;
+    match args.threads {
+        Some(t) => config.threads = t,
+        None => {
+            config.threads =
+                std::thread::available_parallelism().map_or(1, |n| n.get().min(MAX_THREADS) as u32);
+            config.free_cores_only = true;
+        }
     }
     // Load the model before connecting, so a missing or corrupt model fails at once.
     let whisper = Transcriber::load(config).context("loading the Whisper model")?;
@@ -202,10 +211,11 @@ impl Ear<'_> {
             Ok(_) => {
                 let latency = Duration::from_nanos(clock::now_ns().saturating_sub(ended_ns));
                 tracing::info!(
-                    "heard {:?} ({:.2} s of audio, whisper {} ms on {how}, {} ms after the speech ended)",
+                    "heard {:?} ({:.2} s of audio, whisper {} ms on {how} with {} thread(s), {} ms after the speech ended)",
                     text,
                     transcript.audio_s,
                     transcript.elapsed.as_millis(),
+                    transcript.threads,
                     latency.as_millis()
                 );
             }

@@ -14,6 +14,7 @@
 //! whisper.cpp trusts the sizes in the file and aborts the process on nonsense. whisper.cpp's own log lines are
 //! routed into `tracing` (target `whisper_rs`), so they follow the caller's log filter.
 
+pub mod cores;
 mod decoding;
 mod model_file;
 mod text;
@@ -74,11 +75,15 @@ impl AudioContext {
 pub struct TranscriberConfig {
     /// The ggml model file.
     pub model: PathBuf,
-    /// CPU threads for whisper.cpp. Default 1: ggml's worker threads spin while they wait for each other, so
-    /// when other processes share the cores (the whole system runs on two) a second thread that gets
-    /// preempted stalls the first; measured on this 2-core machine under load, 2 threads took 3–40 s for a
-    /// 1.8 s command where 1 thread took 0.5–1.2 s. Use 2 or more on an otherwise idle machine.
+    /// CPU threads for whisper.cpp (the most, with `free_cores_only`). Default 1: ggml's worker threads spin
+    /// while they wait for each other, so when other processes share the cores a second thread that gets
+    /// preempted stalls the first; measured on a 2-core machine beside a build, 2 threads took 1.5–5.5 s for a
+    /// 1.8 s command where 1 thread took under a second, and on the idle machine half the time of one.
     pub threads: u32,
+    /// Before each transcription, use only as many of the `threads` as other processes leave cores free over
+    /// the last second ([`cores`]; at least one): the agent's setting, so that two cores serve a command on
+    /// an idle machine and one does beside a build.
+    pub free_cores_only: bool,
     /// Encoder window (see [`AudioContext`]).
     pub audio_ctx: AudioContext,
     /// Spoken language (ignored by English-only models, which is what tiny.en is).
@@ -121,6 +126,7 @@ impl Default for TranscriberConfig {
         Self {
             model: default_model_path(),
             threads: 1,
+            free_cores_only: false,
             audio_ctx: AudioContext::Fitted { margin: 256 },
             language: "en".to_owned(),
             min_audio_s: 0.15,
@@ -186,6 +192,8 @@ pub struct Transcript {
     pub audio_ctx: i32,
     /// Text tokens the decoder wrote, a loop it was stopped in included.
     pub tokens: usize,
+    /// whisper.cpp threads it ran on.
+    pub threads: u32,
 }
 
 /// A loaded Whisper model with its working state, ready for one utterance after another.
@@ -195,6 +203,8 @@ pub struct Transcriber {
     state: WhisperState,
     /// The model; also kept so that it outlives the state on every whisper-rs version.
     context: WhisperContext,
+    /// With `free_cores_only`: the cores other processes leave free.
+    free_cores: Option<cores::FreeCores>,
 }
 
 debug_fields!(Transcriber: config, info);
@@ -255,11 +265,15 @@ impl Transcriber {
             threads = config.threads,
             "Whisper model loaded"
         );
+        let free_cores = config
+            .free_cores_only
+            .then(|| cores::FreeCores::start(config.threads));
         Ok(Self {
             config,
             info,
             state,
             context,
+            free_cores,
         })
     }
 
@@ -293,10 +307,14 @@ impl Transcriber {
             .config
             .audio_ctx
             .positions(samples.len(), self.info.n_audio_ctx);
+        let threads = self
+            .free_cores
+            .as_ref()
+            .map_or(self.config.threads, |f| f.now().min(self.config.threads));
         let params = decoding::params(
             self.config.decoding,
             self.config.beam_size,
-            self.config.threads,
+            threads,
             &self.config.language,
             audio_ctx,
             audio_s,
@@ -327,6 +345,7 @@ impl Transcriber {
             elapsed,
             audio_ctx,
             tokens: tokens.len(),
+            threads,
         }))
     }
 }

@@ -123,11 +123,41 @@ pub enum VoiceError {
     Resample(#[from] resample::ResampleError),
 }
 
+/// Sentences whose sound is kept once synthesized: the robot's fixed replies and "This is a …" for the names
+/// it answers with most recently, a few MB at most.
+const KEPT_SOUNDS: usize = 64;
+
+/// Synthesized sounds by their text, oldest use first; espeak-ng gives the same sound for the same text and
+/// settings, and synthesizing a reply took ≈ 20 ms of every answer.
+#[derive(Debug, Default)]
+struct Sounds {
+    kept: Vec<(String, Arc<Vec<i16>>, u32)>,
+}
+
+impl Sounds {
+    fn get(&mut self, text: &str) -> Option<(Arc<Vec<i16>>, u32)> {
+        let i = self.kept.iter().position(|(t, _, _)| t == text)?;
+        let entry = self.kept.remove(i);
+        let found = (Arc::clone(&entry.1), entry.2);
+        self.kept.push(entry);
+        Some(found)
+    }
+
+    fn put(&mut self, text: &str, samples: Arc<Vec<i16>>, rate: u32) {
+        self.kept.retain(|(t, _, _)| t != text);
+        if self.kept.len() >= KEPT_SOUNDS {
+            self.kept.remove(0);
+        }
+        self.kept.push((text.to_owned(), samples, rate));
+    }
+}
+
 /// The robot's voice.
 #[derive(Debug)]
 pub struct Voice {
     config: VoiceConfig,
     written: AtomicU64,
+    sounds: Mutex<Sounds>,
 }
 
 impl Voice {
@@ -136,12 +166,36 @@ impl Voice {
         Self {
             config,
             written: AtomicU64::new(0),
+            sounds: Mutex::new(Sounds::default()),
         }
     }
 
     /// The settings in use.
     pub fn config(&self) -> &VoiceConfig {
         &self.config
+    }
+
+    /// Synthesizes `text` now and keeps its sound, so that saying it later starts without espeak-ng's delay.
+    pub fn prepare(&self, text: &str) -> Result<(), VoiceError> {
+        self.sound(text).map(|_| ())
+    }
+
+    /// The sound of `text`: kept from an earlier synthesis, or synthesized and kept.
+    pub fn sound(&self, text: &str) -> Result<(Arc<Vec<i16>>, u32), VoiceError> {
+        if let Some(found) = self.sounds().get(text) {
+            return Ok(found);
+        }
+        let (samples, rate) = self.synthesize(text)?;
+        let samples = Arc::new(samples);
+        self.sounds().put(text, Arc::clone(&samples), rate);
+        Ok((samples, rate))
+    }
+
+    fn sounds(&self) -> std::sync::MutexGuard<'_, Sounds> {
+        // A panic while the lock was held left a list that is still well formed.
+        self.sounds
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// Synthesizes `text` with espeak-ng: mono int16 samples and their rate (22050 Hz for espeak-ng voices).
@@ -203,7 +257,7 @@ impl Voice {
         on_start: impl FnOnce(),
     ) -> Result<SpeechReport, VoiceError> {
         let started = Instant::now();
-        let (samples, rate) = self.synthesize(text)?;
+        let (samples, rate) = self.sound(text)?;
         let duration = Duration::from_secs_f64(samples.len() as f64 / f64::from(rate));
         let mut on_start = Some(on_start);
         let mut sound_started = None;
@@ -438,6 +492,25 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn kept_sounds_are_found_and_the_least_recently_used_goes_first() {
+        let mut sounds = Sounds::default();
+        for i in 0..KEPT_SOUNDS {
+            sounds.put(&format!("s{i}"), Arc::new(vec![i as i16]), 22050);
+        }
+        // Using the oldest makes it the newest; the next put then drops "s1".
+        assert_eq!(sounds.get("s0").map(|(v, r)| (v[0], r)), Some((0, 22050)));
+        sounds.put("new", Arc::new(vec![7]), 16000);
+        assert!(sounds.get("s1").is_none());
+        assert!(sounds.get("s0").is_some());
+        assert_eq!(sounds.get("new").map(|(v, r)| (v[0], r)), Some((7, 16000)));
+        assert_eq!(sounds.kept.len(), KEPT_SOUNDS);
+        // Putting a text again replaces it.
+        sounds.put("new", Arc::new(vec![8]), 16000);
+        assert_eq!(sounds.get("new").map(|(v, _)| v[0]), Some(8));
+        assert_eq!(sounds.kept.len(), KEPT_SOUNDS);
+    }
 
     #[test]
     fn empty_text_is_refused() {

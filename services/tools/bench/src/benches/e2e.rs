@@ -286,8 +286,9 @@ fn summarise(
         opts.model,
         opts.nice
     );
-    md += "listener pause 0.3 s (the paper's), Whisper tiny.en, release build. \"Start of the spoken answer\" is the\n";
-    md += "controller setting `speaking` once espeak-ng has synthesised the reply and its sound starts.\n\n";
+    md += "listener pause 0.3 s (the paper's), Whisper tiny.en (the transcriber's threads: one per core left free),\n";
+    md += "release build. \"Start of the spoken answer\" is the controller setting `speaking` when the reply's sound\n";
+    md += "starts (synthesised by espeak-ng, ahead of time for the fixed replies and the names learned).\n\n";
     md += "| stage | n | p50 ms | p90 ms | max ms |\n|---|---:|---:|---:|---:|\n";
     for s in &stages {
         md += &format!(
