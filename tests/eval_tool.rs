@@ -201,7 +201,10 @@ fn select_ranks_every_feature_choice_and_memory_of_a_model_over_folders() {
         assert!(row["frames_per_second"].as_f64().unwrap() > 0.0, "{row}");
     }
     let markdown = std::fs::read_to_string(out.join("select.md")).expect("select.md");
-    assert!(markdown.contains("**Winner: `dinov2-s14`"), "{markdown}");
+    assert!(
+        markdown.contains("**Winner (384 floats, the width the system publishes): `dinov2-s14`"),
+        "{markdown}"
+    );
     assert!(
         !markdown.contains("/ `1nn`**"),
         "the baseline never wins: {markdown}"

@@ -62,6 +62,10 @@ pub struct Args {
     /// With `--select`: the cost limit, frames per second with `auto` on this machine.
     #[arg(long, default_value_t = 10.0)]
     pub min_fps: f64,
+    /// With `--select`: the winner is the best row of this feature width, the one the system publishes on
+    /// `features` (the paper's ViT-S width); 0 takes any width. Every width is ranked either way.
+    #[arg(long, default_value_t = 384)]
+    pub wire_dim: usize,
     /// Vision model(s) to evaluate (repeat for several; default: the built-in default, or with `--select`
     /// every built-in model).
     #[arg(long = "model")]

@@ -11,8 +11,9 @@
 //! measurement is only as quiet as the machine; the table prints its load average beside it.
 //!
 //! The winner is the best-scoring eligible row of a memory the controller runs (`default`, `paper` and their
-//! variants: the `memory` crate's own); `1nn` is the baseline each is held against, ranked beside them but never
-//! the winner. Rows over the cost limit stay in the table, marked.
+//! variants: the `memory` crate's own) whose features have the width the system publishes (`--wire-dim`, 384);
+//! `1nn` is the baseline each is held against, ranked beside them but never the winner. The best row of any
+//! width is named beside it when it is another. Rows over the cost limit stay in the table, marked.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -75,6 +76,8 @@ pub struct Selection {
     pub datasets: Vec<String>,
     /// The cost limit in frames per second.
     pub min_fps: f64,
+    /// The feature width the winner must have (`None`: any).
+    pub wire_dim: Option<usize>,
     /// The machine's 1-minute load average when the costs were measured (`None` where unknown).
     pub load_average: Option<f64>,
     /// How the score is computed.
@@ -86,8 +89,15 @@ pub struct Selection {
 }
 
 impl Selection {
-    /// The best eligible row of a memory the controller runs.
+    /// The best eligible row of a memory the controller runs, of the wire width.
     pub fn winner(&self) -> Option<&Row> {
+        self.rows
+            .iter()
+            .find(|r| r.eligible && r.deployable && self.wire_dim.is_none_or(|d| r.dim == d))
+    }
+
+    /// The best eligible row of a memory the controller runs, of any width.
+    pub fn best_of_any_width(&self) -> Option<&Row> {
         self.rows.iter().find(|r| r.eligible && r.deployable)
     }
 }
@@ -240,6 +250,7 @@ pub fn select(args: &Args, folders: &[PathBuf]) -> Result<Selection> {
         folders: folders.iter().map(|f| f.display().to_string()).collect(),
         datasets,
         min_fps: args.min_fps,
+        wire_dim: (args.wire_dim > 0).then_some(args.wire_dim),
         load_average: load,
         score: "mean over folders of (one-shot + incremental) / 2".to_owned(),
         rows,
@@ -273,11 +284,14 @@ pub fn markdown(selection: &Selection) -> String {
          average {load}).\n",
         selection.score, selection.min_fps
     );
+    let width = selection.wire_dim.map_or(String::new(), |d| {
+        format!(" ({d} floats, the width the system publishes)")
+    });
     match selection.winner() {
         Some(w) => {
             let _ = writeln!(
                 s,
-                "**Winner: `{}` / `{}` / `{}`** (score {:.1}, {:.0} frames/s on {}).\n",
+                "**Winner{width}: `{}` / `{}` / `{}`** (score {:.1}, {:.0} frames/s on {}).\n",
                 w.model,
                 w.feature,
                 w.memory,
@@ -287,7 +301,20 @@ pub fn markdown(selection: &Selection) -> String {
             );
         }
         None => {
-            let _ = writeln!(s, "**No row meets the cost limit.**\n");
+            let _ = writeln!(s, "**No row{width} meets the cost limit.**\n");
+        }
+    }
+    if let (Some(best), Some(w)) = (selection.best_of_any_width(), selection.winner()) {
+        if !std::ptr::eq(best, w) {
+            let _ = writeln!(
+                s,
+                "Best of any width: `{}` / `{}` / `{}`, {} floats (score {:.1}).\n",
+                best.model,
+                best.feature,
+                best.memory,
+                best.dim,
+                100.0 * best.score
+            );
         }
     }
     let mut header = "| rank | model | feature | dim | memory | frames/s (engine) |".to_owned();
@@ -378,6 +405,7 @@ mod tests {
             folders: vec!["a".into()],
             datasets: vec!["a".into()],
             min_fps: 10.0,
+            wire_dim: Some(384),
             load_average: Some(0.5),
             score: String::new(),
             rows: vec![
@@ -385,6 +413,10 @@ mod tests {
                     memory: "1nn".to_owned(),
                     deployable: false,
                     ..row("baseline", 0.8, true)
+                },
+                Row {
+                    dim: 1280,
+                    ..row("wide", 0.75, true)
                 },
                 row("fast", 0.7, true),
                 row("slow", 0.9, false),
@@ -394,7 +426,13 @@ mod tests {
         assert_eq!(selection.winner().map(|r| r.model.as_str()), Some("fast"));
         let md = markdown(&selection);
         assert!(
-            md.contains("**Winner: `fast` / `cls` / `default`**"),
+            md.contains(
+                "**Winner (384 floats, the width the system publishes): `fast` / `cls` / `default`**"
+            ),
+            "{md}"
+        );
+        assert!(
+            md.contains("Best of any width: `wide` / `cls` / `default`, 1280 floats"),
             "{md}"
         );
         assert!(md.contains("| too slow | slow |"), "{md}");
