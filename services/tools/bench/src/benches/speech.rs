@@ -47,12 +47,16 @@ const CUT_SLACK_S: f64 = 0.6;
 /// The goal: ≤ 300 ms p50 from the utterance's write to `audio` to `text`, for a 1.2–1.8 s command.
 const GOAL_MS: f64 = 300.0;
 
+/// The `--threads` value that starts the transcriber with its own default.
+const AUTO_THREADS: &str = "auto";
+
 /// Speech accuracy and latency through listener and transcriber.
 #[derive(Parser, Debug)]
 #[command(name = "bench speech")]
 struct Options {
-    /// whisper.cpp thread counts to compare.
-    #[arg(long, default_value = "1 2")]
+    /// whisper.cpp thread counts to compare; `auto` is the agent's default (a thread per core other processes
+    /// leave free).
+    #[arg(long, default_value = "1 auto")]
     threads: String,
     /// espeak-ng voices.
     #[arg(long, default_value = "en-us en-gb en-gb-x-rp en-us-nyc")]
@@ -209,8 +213,8 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     anyhow::ensure!(!threads.is_empty(), "--threads names no thread count");
     for t in &threads {
         anyhow::ensure!(
-            t.parse::<u32>().is_ok_and(|n| n > 0),
-            "--threads takes thread counts, not {t:?}"
+            *t == AUTO_THREADS || t.parse::<u32>().is_ok_and(|n| n > 0),
+            "--threads takes thread counts or `{AUTO_THREADS}`, not {t:?}"
         );
     }
     let snrs: Vec<&str> = opts.snrs.split_whitespace().collect();
@@ -465,11 +469,16 @@ fn measure(
         );
         // Its own set, so this transcriber is stopped before the next thread count's starts.
         let mut set = harness::Children::new(&logs)?;
+        let args: &[&str] = if **t == *AUTO_THREADS {
+            &[]
+        } else {
+            &["--threads", t]
+        };
         let transcriber = system.start_in(
             &mut set,
             &format!("transcriber-{vad}-{t}"),
             "transcriber",
-            &["--threads", t],
+            args,
         )?;
         set.wait_for_log(
             transcriber,
