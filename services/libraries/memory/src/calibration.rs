@@ -238,9 +238,8 @@ fn leave_one_out_threshold(
 /// - Where the keys are far apart (different photos), the lowest best similarity bounds it at any number of
 ///   names, as with many: "no idea" is kept for what is less like the memory than every taught object is like
 ///   the rest (the Hubble deep field among a cat, a cup and a motorcycle is still refused:
-///   tests/controller_dialogue.rs).
-///   The α rule alone, as before, refused COIL views that their own key named right with six and seven names
-///   (EfficientNet-Lite0: 0.449 against 0.467).
+///   tests/controller_dialogue.rs). Below ten names the α rule used to decide alone there, and it refused COIL
+///   views that their own key named right with six and seven names (EfficientNet-Lite0: 0.449 against 0.467).
 ///
 /// The β-quantile is by nearest rank ([`stats::quantile`]).
 fn known_refusal_bound(

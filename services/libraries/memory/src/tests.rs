@@ -600,11 +600,12 @@ fn lowest_best_other(keys: &[Vec<f32>]) -> f32 {
 }
 
 #[test]
-fn few_names_refuse_by_the_alpha_rule_only_where_their_keys_are_far_apart() {
+fn few_names_refuse_only_what_is_less_alike_than_every_taught_object_is_to_the_rest() {
     let mut rng = StdRng::seed_from_u64(21);
     let common = gaussian(&mut rng, DIM, 1.0);
-    for (shared, alike) in [(3.0f32, true), (0.0, false)] {
-        // Three names; with a common direction three times their own, their keys point the same way.
+    for (shared, alike) in [(3.0f32, true), (0.6, false)] {
+        // Three names; with a common direction three times their own, their keys point the same way (cosine
+        // ≈ 0.9); at 0.6 times, they are far apart (≈ 0.26), but the least alike still reaches well above 0.
         let keys: Vec<Vec<f32>> = (0..3)
             .map(|_| {
                 let own = gaussian(&mut rng, DIM, 1.0);
@@ -629,8 +630,10 @@ fn few_names_refuse_by_the_alpha_rule_only_where_their_keys_are_far_apart() {
                 "alike: {threshold} (lowest other {lowest})"
             );
         } else {
-            // Far apart: the α rule alone, above what any other object reaches.
-            assert!(threshold > lowest, "apart: {threshold} <= {lowest}");
+            // Far apart: never above what the least alike taught object reaches against the others (a new view
+            // of a taught object is taken to be at least that alike), nor below the floor (cosine 0).
+            assert!(lowest > 0.1, "the keys share something: {lowest}");
+            assert!(threshold <= lowest + 1e-6, "apart: {threshold} > {lowest}");
         }
     }
 }
