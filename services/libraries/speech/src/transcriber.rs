@@ -76,9 +76,9 @@ pub struct TranscriberConfig {
     /// The ggml model file.
     pub model: PathBuf,
     /// CPU threads for whisper.cpp (the most, with `free_cores_only`). Default 1: ggml's worker threads spin
-    /// while they wait for each other, so when other processes share the cores a second thread that gets
-    /// preempted stalls the first; measured on a 2-core machine beside a build, 2 threads took 1.5–5.5 s for a
-    /// 1.8 s command where 1 thread took under a second, and on the idle machine half the time of one.
+    /// while they wait for each other, so when other processes share the cores a thread that gets preempted
+    /// stalls the others: beside an evaluation keeping both cores of a 2-core machine busy, 2 threads took
+    /// 0.33–5.5 s for a 2 s command; on the idle machine, half the time of one.
     pub threads: u32,
     /// Before each transcription, use only as many of the `threads` as other processes leave cores free over
     /// the last second ([`cores`]; at least one): the agent's setting, so that two cores serve a command on

@@ -2,8 +2,8 @@
 //!
 //! whisper.cpp's worker threads wait for each other at every step of the model by spinning: when another
 //! process takes the core of one of them, the others spin until it is back. On an idle 2-core machine two
-//! threads halve the time of a command (≈ 220 ms against ≈ 400 ms on an AVX2-only EPYC); beside a build they
-//! took 1.5–5.5 s where one thread takes under a second. So the transcriber asks, before each transcription,
+//! threads halve the time of a command (≈ 220 ms against ≈ 400 ms on an AVX2-only EPYC); beside an evaluation
+//! keeping both cores busy they took 0.33–5.5 s, four commands of ten over 1.5 s. So the transcriber asks, before each transcription,
 //! how busy the machine's cores were over the last second without it, and uses a thread per core left free.
 //!
 //! A background thread reads Linux's `/proc/stat` (all processes' CPU time) and `/proc/self/stat` (ours)
