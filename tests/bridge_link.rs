@@ -242,18 +242,7 @@ fn perception_on_another_machine_names_objects_and_a_cut_link_is_survived() {
     );
     let media = scenario_sources(&scenario);
     let mut sources: Vec<Proc> = vec![
-        a.td.spawn_logged(
-            "camera",
-            &[
-                "--source",
-                &media.images,
-                "--hold",
-                &media.hold,
-                "--fps",
-                "5",
-            ],
-            &log("camera"),
-        ),
+        a.td.spawn_logged("camera", &media.camera_args("5"), &log("camera")),
         a.td.spawn_logged(
             "listener",
             &["--source", &media.wavs, "--gap", "0"],

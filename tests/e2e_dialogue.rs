@@ -67,18 +67,7 @@ fn fig7_dialogue_with_every_real_process() {
     // Each image is shown for as long as its step's recording lasts, so picture and speech stay in step.
     let media = scenario_sources(&scenario);
     let echo = path(&voice);
-    agents.push(td.spawn_logged(
-        "camera",
-        &[
-            "--source",
-            &media.images,
-            "--hold",
-            &media.hold,
-            "--fps",
-            "5",
-        ],
-        &log("camera"),
-    ));
+    agents.push(td.spawn_logged("camera", &media.camera_args("5"), &log("camera")));
     agents.push(td.spawn_logged(
         "listener",
         &["--source", &media.wavs, "--gap", "0", "--echo-dir", &echo],

@@ -141,17 +141,7 @@ fn a_recorded_session_replayed_into_live_agents_gets_the_same_replies() {
     );
     let follower = live.follow(&scenario);
     let media = scenario_sources(&scenario);
-    live.spawn(
-        "camera",
-        &[
-            "--source",
-            &media.images,
-            "--hold",
-            &media.hold,
-            "--fps",
-            "5",
-        ],
-    );
+    live.spawn("camera", &media.camera_args("5"));
     live.spawn("listener", &["--source", &media.wavs, "--gap", "0"]);
     let recorded = live.replies(follower);
     assert_eq!(recorded.len(), 11, "{recorded:?}");

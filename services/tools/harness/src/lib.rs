@@ -463,6 +463,13 @@ pub struct ScenarioSources {
     pub wavs: String,
 }
 
+impl ScenarioSources {
+    /// The camera's arguments for the scenario: its images, each held for a step, at `fps` frames a second.
+    pub fn camera_args<'a>(&'a self, fps: &'a str) -> [&'a str; 6] {
+        ["--source", &self.images, "--hold", &self.hold, "--fps", fps]
+    }
+}
+
 /// [`ScenarioSources`] of the scenario in `dir` ([`scenario_dir`]); panics on a scenario that is not whole.
 pub fn scenario_sources(dir: &std::path::Path) -> ScenarioSources {
     let path = |p: &std::path::Path| p.to_str().expect("UTF-8 path").to_owned();
