@@ -7,6 +7,7 @@
 //! bench table                          rewrite docs/benchmarks.md from docs/bench/ (runs nothing)
 //! bench record --benchmark NAME ...    keep a run a shell script measured (scripts/fuzz)
 //! bench record-stress --out DIR ...    keep the stress sweep in DIR (scripts/stress --issue-sweep --record)
+//! bench speech-sets DIR [--snr ...]     write the speech benchmark's recordings as speech sets (runs nothing)
 //! ```
 //!
 //! A run is data (one JSON line per run, [`record::Run`]); docs/benchmarks.md is only ever written from that
@@ -27,7 +28,8 @@ use anyhow::Context;
 
 const USAGE: &str = "usage: bench NAME [ARGS...] [--no-record] | all [--no-record] | --list | table \
                      | record --benchmark NAME --title T --command C --report FILE [--figure F ...] \
-                     | record-stress --out DIR --load-start L [--suffix S] [--command C]";
+                     | record-stress --out DIR --load-start L [--suffix S] [--command C] \
+                     | speech-sets DIR [--voices V] [--rates R] [--snr S]";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -69,6 +71,7 @@ fn run(args: &[String]) -> anyhow::Result<()> {
             record_cmd::record(rest).and_then(|run| keep(&run))
         }
         "record-stress" => stress::record(rest),
+        "speech-sets" => benches::speech::write_sets(rest),
         "all" => {
             let (record, rest) = without_no_record(rest);
             anyhow::ensure!(

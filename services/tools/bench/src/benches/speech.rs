@@ -50,14 +50,9 @@ const GOAL_MS: f64 = 300.0;
 /// The `--threads` value that starts the transcriber with its own default.
 const AUTO_THREADS: &str = "auto";
 
-/// Speech accuracy and latency through listener and transcriber.
-#[derive(Parser, Debug)]
-#[command(name = "bench speech")]
-struct Options {
-    /// whisper.cpp thread counts to compare; `auto` is the agent's default (a thread per core other processes
-    /// leave free).
-    #[arg(long, default_value = "1 auto")]
-    threads: String,
+/// The synthesized recordings: which voices, rates and noise levels.
+#[derive(clap::Args, Debug)]
+struct Recordings {
     /// espeak-ng voices.
     #[arg(long, default_value = "en-us en-gb en-gb-x-rp en-us-nyc")]
     voices: String,
@@ -69,6 +64,32 @@ struct Options {
     /// third clean recording (each voice and rate once).
     #[arg(long = "snr", default_value = "clean 20 10 pink")]
     snrs: String,
+}
+
+impl Recordings {
+    /// The noise levels, checked.
+    fn levels(&self) -> anyhow::Result<Vec<&str>> {
+        let snrs: Vec<&str> = self.snrs.split_whitespace().collect();
+        for s in &snrs {
+            anyhow::ensure!(
+                *s == "clean" || *s == "pink" || s.parse::<f64>().is_ok_and(f64::is_finite),
+                "--snr takes `clean`, `pink` or a number of dB, not {s:?}"
+            );
+        }
+        Ok(snrs)
+    }
+}
+
+/// Speech accuracy and latency through listener and transcriber.
+#[derive(Parser, Debug)]
+#[command(name = "bench speech")]
+struct Options {
+    /// whisper.cpp thread counts to compare; `auto` is the agent's default (a thread per core other processes
+    /// leave free).
+    #[arg(long, default_value = "1 auto")]
+    threads: String,
+    #[command(flatten)]
+    recordings: Recordings,
     /// The listener's voice-activity detectors to compare (`silero`, `energy`).
     #[arg(long = "vad", default_value = "silero energy")]
     vads: String,
@@ -79,6 +100,17 @@ struct Options {
     /// Measure only the real recordings of `--data`.
     #[arg(long, requires = "data")]
     real_only: bool,
+}
+
+/// `bench speech-sets`: the benchmark's recordings as speech sets, one folder per noise level, for scoring
+/// decoder settings offline (`scripts/transcribe --data DIR/snr-10-db …`).
+#[derive(Parser, Debug)]
+#[command(name = "bench speech-sets")]
+struct SetsOptions {
+    #[command(flatten)]
+    recordings: Recordings,
+    /// Where to write the folders (created; files already there are overwritten).
+    dir: PathBuf,
 }
 
 /// One recording to replay.
@@ -217,13 +249,7 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
             "--threads takes thread counts or `{AUTO_THREADS}`, not {t:?}"
         );
     }
-    let snrs: Vec<&str> = opts.snrs.split_whitespace().collect();
-    for s in &snrs {
-        anyhow::ensure!(
-            *s == "clean" || *s == "pink" || s.parse::<f64>().is_ok_and(f64::is_finite),
-            "--snr takes `clean`, `pink` or a number of dB, not {s:?}"
-        );
-    }
+    let snrs = opts.recordings.levels()?;
     let vads: Vec<&str> = opts.vads.split_whitespace().collect();
     anyhow::ensure!(!vads.is_empty(), "--vad names no detector");
     for v in &vads {
@@ -241,7 +267,7 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     system::build_release(&["blackboardd", "listener", "transcriber", "speech-bench"])?;
     let work = tempfile::tempdir().context("cannot make a folder for the recordings")?;
     eprintln!("[bench] synthesizing variants…");
-    let clean = synthesize(&opts, work.path())?;
+    let clean = synthesize(&opts.recordings, work.path())?;
     let variants = add_noise(&clean, &snrs)?;
     eprintln!("[bench] {} variants", variants.len());
     let manifest = work.path().join("manifest.tsv");
@@ -261,6 +287,58 @@ pub fn run(args: &[String]) -> anyhow::Result<Run> {
     })?;
     super::speech_real::append(&mut run, opts.data.as_deref())?;
     Ok(run)
+}
+
+/// Writes the benchmark's recordings (the same voices, rates and seeded noise) as speech sets: a folder per
+/// noise level (`clean`, `snr-20-db`, `pink-noise`, …) holding its wav files and a `clips.tsv` of file, duration
+/// and the sentence said, the layout `scripts/transcribe --data` and `bench speech --data` score.
+pub fn write_sets(args: &[String]) -> anyhow::Result<()> {
+    let opts = SetsOptions::try_parse_from(super::argv("bench speech-sets", args))?;
+    let snrs = opts.recordings.levels()?;
+    let work = tempfile::tempdir().context("cannot make a folder for the recordings")?;
+    eprintln!("[bench] synthesizing variants…");
+    let clean = synthesize(&opts.recordings, work.path())?;
+    let variants = add_noise(&clean, &snrs)?;
+    let mut sets: Vec<(PathBuf, String)> = Vec::new();
+    for v in &variants {
+        let level = v.label.rsplit(", ").next().unwrap_or("clean");
+        let folder = opts.dir.join(set_folder(level));
+        let i = match sets.iter().position(|(f, _)| *f == folder) {
+            Some(i) => i,
+            None => {
+                std::fs::create_dir_all(&folder)
+                    .with_context(|| format!("cannot make {}", folder.display()))?;
+                sets.push((folder.clone(), "file\tduration_s\ttext\n".to_owned()));
+                sets.len() - 1
+            }
+        };
+        let name = v
+            .path
+            .file_name()
+            .context("a recording without a file name")?;
+        std::fs::copy(&v.path, folder.join(name))
+            .with_context(|| format!("cannot write {}", folder.join(name).display()))?;
+        let seconds = hound::WavReader::open(&v.path)
+            .map(|r| f64::from(r.duration()) / f64::from(RATE))
+            .with_context(|| format!("cannot read {}", v.path.display()))?;
+        sets[i].1 += &format!("{}\t{seconds:.2}\t{}\n", name.to_string_lossy(), v.sentence);
+    }
+    for (folder, tsv) in &sets {
+        let path = folder.join("clips.tsv");
+        std::fs::write(&path, tsv).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("{}", folder.display());
+    }
+    Ok(())
+}
+
+/// A noise level's label as a folder name: "SNR 10 dB" → `snr-10-db`, "pink noise" → `pink-noise`.
+fn set_folder(level: &str) -> String {
+    level
+        .split(|c: char| !c.is_ascii_alphanumeric() && c != '.' && c != '-')
+        .filter(|w| !w.is_empty())
+        .map(str::to_ascii_lowercase)
+        .collect::<Vec<_>>()
+        .join("-")
 }
 
 /// Fails naming the package when `program` cannot be run.
@@ -287,7 +365,7 @@ fn run_tool(command: &mut Command) -> anyhow::Result<()> {
 
 /// The clean recordings: espeak-ng with 50 ms between words (a command said clearly; without the gaps tiny.en
 /// hears "This is my cup."), converted to 16 kHz mono 16-bit and padded with 0.3 s of silence on each side.
-fn synthesize(opts: &Options, dir: &Path) -> anyhow::Result<Vec<Variant>> {
+fn synthesize(opts: &Recordings, dir: &Path) -> anyhow::Result<Vec<Variant>> {
     need("espeak-ng")?;
     need("sox")?;
     let mut clean = Vec::new();
@@ -625,12 +703,18 @@ fn summarise(
             .push(Figure::plain("speech end→text p50", v, "ms"));
     }
     for r in rows.iter().filter(|r| r.threads == best.threads) {
-        for (level, ok, _) in r.by_snr() {
-            run.figures.push(Figure::plain(
-                format!("{level}: commands right (--vad {})", r.vad),
-                ok as f64,
-                "commands",
-            ));
+        for (level, ok, all) in r.by_snr() {
+            let name = format!("{level}: commands right (--vad {})", r.vad);
+            run.figures.push(match level_goal(&level, all) {
+                Some(need) => Figure::with_goal(
+                    name,
+                    ok as f64,
+                    "commands",
+                    &format!("≥ {need} of {all}"),
+                    ok >= need,
+                ),
+                None => Figure::plain(name, ok as f64, "commands"),
+            });
         }
         if let Some(p) = r.steady(command_s) {
             run.figures.push(Figure::with_goal(
@@ -644,6 +728,19 @@ fn summarise(
     }
     run.report = md;
     Ok(run)
+}
+
+/// The commands a level must get right of `all`, where it has a goal: at SNR 20 dB 34 and at 10 dB 30 of the
+/// default 36, and clean no fewer than the 28 of 36 before the listener had a voice-activity detector
+/// (2026-12-15), scaled to other voice and rate sets.
+fn level_goal(level: &str, all: usize) -> Option<usize> {
+    let of_36 = match level {
+        "clean" => 28,
+        "SNR 20 dB" => 34,
+        "SNR 10 dB" => 30,
+        _ => return None,
+    };
+    Some((of_36 * all).div_ceil(36))
 }
 
 /// Whole milliseconds; "-" where there were none.
@@ -685,6 +782,51 @@ mod tests {
                 heard("en-gb 145 wpm, clean", true, 2.5, end_ms + 200.0),
             ],
         }
+    }
+
+    #[test]
+    fn the_noise_goals_scale_with_the_number_of_recordings() {
+        assert_eq!(level_goal("SNR 10 dB", 36), Some(30));
+        assert_eq!(level_goal("SNR 20 dB", 36), Some(34));
+        assert_eq!(level_goal("clean", 36), Some(28));
+        // One voice at one rate: 3 commands, of which 30/36 rounds up to all 3.
+        assert_eq!(level_goal("SNR 10 dB", 3), Some(3));
+        assert_eq!(level_goal("SNR 5 dB", 36), None);
+        assert_eq!(level_goal(PINK_LEVEL, 12), None);
+    }
+
+    #[test]
+    fn the_recordings_are_written_as_speech_sets_a_folder_per_noise_level() {
+        let dir = tempfile::tempdir().unwrap();
+        let args: Vec<String> = ["--voices", "en-us", "--rates", "145", "--snr", "clean 10"]
+            .iter()
+            .map(|a| (*a).to_owned())
+            .chain(std::iter::once(dir.path().display().to_string()))
+            .collect();
+        write_sets(&args).unwrap();
+        let clean = speech::wer::read_clips(&dir.path().join("clean")).unwrap();
+        let noisy = speech::wer::read_clips(&dir.path().join("snr-10-db")).unwrap();
+        let said: Vec<&str> = clean.iter().map(|c| c.text.as_str()).collect();
+        assert_eq!(said, SENTENCES);
+        assert_eq!(noisy.len(), SENTENCES.len());
+        for (c, n) in clean.iter().zip(&noisy) {
+            assert_eq!(c.text, n.text);
+            let (c, n) = (
+                std::fs::read(&c.path).unwrap(),
+                std::fs::read(&n.path).unwrap(),
+            );
+            // The same command, same length, with noise in it.
+            assert_eq!(c.len(), n.len());
+            assert_ne!(c, n);
+        }
+    }
+
+    #[test]
+    fn noise_levels_name_their_set_folders() {
+        assert_eq!(set_folder("clean"), "clean");
+        assert_eq!(set_folder("SNR 10 dB"), "snr-10-db");
+        assert_eq!(set_folder("SNR 2.5 dB"), "snr-2.5-db");
+        assert_eq!(set_folder(PINK_LEVEL), "pink-noise");
     }
 
     #[test]
