@@ -210,7 +210,7 @@ impl Row {
     fn by_snr(&self) -> Vec<(String, usize, usize)> {
         let mut levels: Vec<(String, usize, usize)> = Vec::new();
         for r in &self.results {
-            let level = r.label.rsplit(", ").next().unwrap_or("").to_owned();
+            let level = level_of(&r.label).to_owned();
             let i = match levels.iter().position(|(l, _, _)| *l == level) {
                 Some(i) => i,
                 None => {
@@ -301,7 +301,7 @@ pub fn write_sets(args: &[String]) -> anyhow::Result<()> {
     let variants = add_noise(&clean, &snrs)?;
     let mut sets: Vec<(PathBuf, String)> = Vec::new();
     for v in &variants {
-        let level = v.label.rsplit(", ").next().unwrap_or("clean");
+        let level = level_of(&v.label);
         let folder = opts.dir.join(set_folder(level));
         let i = match sets.iter().position(|(f, _)| *f == folder) {
             Some(i) => i,
@@ -329,6 +329,11 @@ pub fn write_sets(args: &[String]) -> anyhow::Result<()> {
         println!("{}", folder.display());
     }
     Ok(())
+}
+
+/// The noise level a variant's label ends with ("en-gb 120 wpm, SNR 10 dB" → "SNR 10 dB").
+fn level_of(label: &str) -> &str {
+    label.rsplit(", ").next().unwrap_or(label)
 }
 
 /// A noise level's label as a folder name: "SNR 10 dB" → `snr-10-db`, "pink noise" → `pink-noise`.
